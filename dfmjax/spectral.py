@@ -1,0 +1,152 @@
+"""Laplace-Beltrami eigenbases (numpy/scipy, cached on disk).
+
+The cotangent stiffness matrix ``W`` (positive semi-definite) and the lumped
+(barycentric) mass matrix ``M`` define the generalised eigenproblem
+``W phi = mu M phi``. Eigenvectors are ``M``-orthonormal: ``Phi^T M Phi = I``,
+so the spectral coefficients of a function ``f`` are ``Phi^T M f``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Iterable, List, Optional, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from dfmjax.cache import cached_arrays, content_key
+from dfmjax.mesh import Mesh, face_areas
+
+__all__ = [
+    "Basis",
+    "cotangent_laplacian",
+    "lumped_mass",
+    "laplacian_basis",
+    "laplacian_bases",
+]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Basis:
+    """An immutable Laplace-Beltrami eigenbasis of one shape.
+
+    Attributes:
+      evals: ``(k,) float64`` eigenvalues, ascending, the first ~0.
+      evecs: ``(n, k) float64`` ``M``-orthonormal eigenvectors (columns).
+      mass: ``(n,) float64`` lumped vertex areas (the diagonal of ``M``).
+    """
+
+    evals: np.ndarray
+    evecs: np.ndarray
+    mass: np.ndarray
+
+    def __post_init__(self):
+        for f in ("evals", "evecs", "mass"):
+            a = np.ascontiguousarray(getattr(self, f), dtype=np.float64)
+            a.setflags(write=False)
+            object.__setattr__(self, f, a)
+
+    @property
+    def k(self) -> int:
+        return int(self.evals.shape[0])
+
+    def truncate(self, k: int) -> "Basis":
+        """The first ``k`` eigenpairs."""
+        if k > self.k:
+            raise ValueError(f"basis has {self.k} eigenpairs, {k} requested")
+        return Basis(self.evals[:k], self.evecs[:, :k], self.mass)
+
+    def project(self, f: np.ndarray) -> np.ndarray:
+        """Spectral coefficients ``Phi^T M f`` of per-vertex functions ``f (n, d)`` -> ``(k, d)``."""
+        return self.evecs.T @ (self.mass[:, None] * np.asarray(f, dtype=np.float64).reshape(len(self.mass), -1))
+
+
+def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """Cotangent stiffness matrix ``W`` ``(n, n)``, symmetric, PSD, rows summing to 0.
+
+    ``W_ij = -(cot a_ij + cot b_ij) / 2`` for an edge ``ij`` with opposite angles
+    ``a_ij, b_ij``, and ``W_ii = -sum_j W_ij``.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    n = len(v)
+    rows, cols, vals = [], [], []
+    for i, j, o in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        a = v[f[:, i]] - v[f[:, o]]
+        b = v[f[:, j]] - v[f[:, o]]
+        cross = np.linalg.norm(np.cross(a, b), axis=1)
+        cot = np.einsum("ij,ij->i", a, b) / np.maximum(cross, 1e-30)
+        rows.append(f[:, i])
+        cols.append(f[:, j])
+        vals.append(0.5 * cot)
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    w = np.concatenate(vals)
+    off = sp.coo_matrix((w, (r, c)), shape=(n, n))
+    off = (off + off.T).tocsr()
+    diag = np.asarray(off.sum(axis=1)).ravel()
+    return (sp.diags(diag) - off).tocsr()
+
+
+def lumped_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Lumped mass: a third of the area of each adjacent triangle, ``(n,) float64``."""
+    fa = face_areas(vertices, faces) / 3.0
+    return np.bincount(np.asarray(faces).ravel(), weights=np.repeat(fa, 3), minlength=len(vertices))
+
+
+def _compute_basis(vertices: np.ndarray, faces: np.ndarray, k: int) -> dict:
+    W = cotangent_laplacian(vertices, faces)
+    mass = lumped_mass(vertices, faces)
+    M = sp.diags(mass)
+    n = len(vertices)
+    if k >= n - 1:
+        evals, evecs = np.linalg.eigh(np.diag(1 / np.sqrt(mass)) @ W.toarray() @ np.diag(1 / np.sqrt(mass)))
+        evals, evecs = evals[:k], evecs[:, :k] / np.sqrt(mass)[:, None]
+    else:
+        # Shift-invert around a small negative value: W is singular (constants).
+        evals, evecs = sla.eigsh(W, k=k, M=M, sigma=-1e-2 * max(1.0, 1.0 / mass.sum()), which="LM", tol=1e-10)
+    order = np.argsort(evals)
+    evals, evecs = evals[order], evecs[:, order]
+    # Clamp round-off negatives; M-orthonormalise (eigsh already is, up to round-off).
+    evals = np.where(evals < 0, np.maximum(evals, 0.0), evals)
+    norms = np.sqrt(np.einsum("ij,i,ij->j", evecs, mass, evecs))
+    evecs = evecs / norms
+    # Deterministic sign: the largest-magnitude entry of each eigenvector is positive.
+    idx = np.argmax(np.abs(evecs), axis=0)
+    evecs = evecs * np.sign(evecs[idx, np.arange(evecs.shape[1])])
+    if not (np.isfinite(evals).all() and np.isfinite(evecs).all()):
+        raise FloatingPointError("eigensolver returned non-finite values")
+    return {"evals": evals, "evecs": evecs, "mass": mass}
+
+
+def laplacian_basis(mesh: Mesh, k: int, use_cache: bool = True) -> Basis:
+    """The first ``k`` Laplace-Beltrami eigenpairs of ``mesh`` (cached by content and k).
+
+    Args:
+      mesh: the mesh (its scale is used as is: eigenvalues scale as 1/area).
+      k: number of eigenpairs.
+      use_cache: read/write the on-disk cache (:mod:`dfmjax.cache`).
+
+    Returns:
+      A :class:`Basis` with ``evals (k,)``, ``evecs (n, k)``, ``mass (n,)``.
+    """
+    key = content_key(mesh.vertices, mesh.faces, k=int(k), v=1)
+    out = cached_arrays("basis", key, lambda: _compute_basis(mesh.vertices, mesh.faces, int(k)), use_cache)
+    return Basis(out["evals"], out["evecs"], out["mass"])
+
+
+def laplacian_bases(
+    meshes: Sequence[Mesh], k: int, use_cache: bool = True, progress: bool = True, workers: int = 1
+) -> List[Basis]:
+    """Bases of many meshes, with a progress bar, optionally over a process pool."""
+    from dfmjax.parallel import map_with_progress
+
+    return map_with_progress(
+        _basis_worker, [(m, k, use_cache) for m in meshes], desc=f"eigenbases k={k}", progress=progress, workers=workers
+    )
+
+
+def _basis_worker(args) -> Basis:
+    mesh, k, use_cache = args
+    return laplacian_basis(mesh, k, use_cache)
