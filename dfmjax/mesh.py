@@ -191,6 +191,53 @@ def validate_mesh(mesh: Mesh, source: Optional[str] = None, area_tol: float = 1e
     return mesh
 
 
+def _read_off(path: str):
+    """Parse an OFF file (triangles only) exactly as stored."""
+    try:
+        with open(path, "r") as f:
+            tokens = []
+            for line in f:
+                line = line.split("#", 1)[0].strip()
+                if line:
+                    tokens.append(line)
+    except (OSError, UnicodeDecodeError) as e:
+        raise MeshError(f"{path}: cannot be read ({e})") from None
+    try:
+        head = tokens[0].split()
+        if head[0].upper() not in ("OFF", "COFF", "NOFF"):
+            raise ValueError("missing OFF header")
+        rest = head[1:]
+        body = tokens[1:]
+        if not rest:
+            rest, body = body[0].split(), body[1:]
+        nv, nf = int(rest[0]), int(rest[1])
+        vert_rows = [ln.split()[:3] for ln in body[:nv]]
+        vertices = np.array(vert_rows, dtype=np.float64).reshape(nv, 3)
+        face_rows = [ln.split() for ln in body[nv : nv + nf]]
+        if len(face_rows) != nf or len(vert_rows) != nv:
+            raise ValueError(f"header announces {nv} vertices and {nf} faces, file is shorter")
+        if any(int(r[0]) != 3 for r in face_rows):
+            raise ValueError("only triangle faces are supported")
+        faces = np.array([r[1:4] for r in face_rows], dtype=np.int64).reshape(nf, 3)
+    except (ValueError, IndexError) as e:
+        raise MeshError(f"{path}: cannot be read as an OFF mesh ({e})") from None
+    return vertices, faces
+
+
+def _read_with_trimesh(path: str):
+    import trimesh
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            tm = trimesh.load(path, process=False, maintain_order=True, force="mesh")
+    except Exception as e:  # trimesh raises many types on malformed files
+        raise MeshError(f"{path}: cannot be read as a mesh ({type(e).__name__}: {e})") from None
+    vertices = np.asarray(getattr(tm, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(tm, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    return vertices, faces
+
+
 def load_mesh(path: str, validate: bool = True, name: Optional[str] = None) -> Mesh:
     """Load an OFF/PLY/OBJ triangle mesh without reordering or merging vertices.
 
@@ -202,25 +249,19 @@ def load_mesh(path: str, validate: bool = True, name: Optional[str] = None) -> M
     Returns:
       A :class:`Mesh` whose vertex order is the file's.
     """
-    import trimesh
-
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise MeshError(f"{path}: no such mesh file")
     if os.path.getsize(path) == 0:
         raise MeshError(f"{path}: file is empty")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            tm = trimesh.load(path, process=False, maintain_order=True, force="mesh")
-    except Exception as e:  # trimesh raises many types on malformed files
-        raise MeshError(f"{path}: cannot be read as a mesh ({type(e).__name__}: {e})") from None
-    vertices = np.asarray(getattr(tm, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    faces = np.asarray(getattr(tm, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if path.lower().endswith(".off"):
+        vertices, faces = _read_off(path)
+    else:
+        vertices, faces = _read_with_trimesh(path)
     if vertices.size == 0 or faces.size == 0:
         raise MeshError(f"{path}: cannot be read as a triangle mesh (no vertices or faces found)")
     stem = os.path.splitext(os.path.basename(path))[0]
-    mesh = Mesh(vertices, faces.reshape(-1, 3), name or stem)
+    mesh = Mesh(vertices, faces, name or stem)
     return validate_mesh(mesh, path) if validate else mesh
 
 

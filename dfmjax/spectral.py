@@ -24,6 +24,7 @@ __all__ = [
     "lumped_mass",
     "laplacian_basis",
     "laplacian_bases",
+    "fmap_from_landmarks",
 ]
 
 
@@ -104,9 +105,12 @@ def _compute_basis(vertices: np.ndarray, faces: np.ndarray, k: int) -> dict:
         evals, evecs = np.linalg.eigh(np.diag(1 / np.sqrt(mass)) @ W.toarray() @ np.diag(1 / np.sqrt(mass)))
         evals, evecs = evals[:k], evecs[:, :k] / np.sqrt(mass)[:, None]
     else:
-        # Shift-invert around a small negative value: W is singular (constants).
-        evals, evecs = sla.eigsh(W, k=k, M=M, sigma=-1e-2 * max(1.0, 1.0 / mass.sum()), which="LM", tol=1e-10)
-    order = np.argsort(evals)
+        # Shift-invert around a small negative value (W is singular: constants). A few
+        # extra eigenpairs guard against ARPACK dropping one of a degenerate cluster
+        # at the boundary (seen on exactly symmetric meshes); they are cut below.
+        k_solve = min(n - 2, k + max(4, k // 10))
+        evals, evecs = sla.eigsh(W, k=k_solve, M=M, sigma=-1e-2 * max(1.0, 1.0 / mass.sum()), which="LM", tol=1e-10)
+    order = np.argsort(evals)[:k]
     evals, evecs = evals[order], evecs[:, order]
     # Clamp round-off negatives; M-orthonormalise (eigsh already is, up to round-off).
     evals = np.where(evals < 0, np.maximum(evals, 0.0), evals)
@@ -131,7 +135,7 @@ def laplacian_basis(mesh: Mesh, k: int, use_cache: bool = True) -> Basis:
     Returns:
       A :class:`Basis` with ``evals (k,)``, ``evecs (n, k)``, ``mass (n,)``.
     """
-    key = content_key(mesh.vertices, mesh.faces, k=int(k), v=1)
+    key = content_key(mesh.vertices, mesh.faces, k=int(k), v=2)
     out = cached_arrays("basis", key, lambda: _compute_basis(mesh.vertices, mesh.faces, int(k)), use_cache)
     return Basis(out["evals"], out["evecs"], out["mass"])
 
@@ -150,3 +154,12 @@ def laplacian_bases(
 def _basis_worker(args) -> Basis:
     mesh, k, use_cache = args
     return laplacian_basis(mesh, k, use_cache)
+
+
+def fmap_from_landmarks(evecs_src: np.ndarray, evecs_tgt: np.ndarray, lm_src: np.ndarray, lm_tgt: np.ndarray) -> np.ndarray:
+    """Functional map ``C_src->tgt`` ``(k_tgt, k_src)`` from paired landmarks (least squares).
+
+    ``C = pinv(Phi_tgt[lm_tgt]) @ Phi_src[lm_src]``: the map that best carries
+    the source eigenfunctions, sampled at the landmarks, to the target ones.
+    """
+    return np.linalg.lstsq(np.asarray(evecs_tgt)[lm_tgt], np.asarray(evecs_src)[lm_src], rcond=None)[0]

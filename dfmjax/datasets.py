@@ -1,0 +1,267 @@
+"""Shape collections in the published ``off + corres/*.vts + corres/*.sym.vts`` layout.
+
+A *dataset root* is either the folder that holds the ``.off`` meshes and a
+``corres/`` folder, or a folder with exactly one such sub-folder (FAUST_r and
+TOSCA_animals keep theirs in ``vtx_5k/``)::
+
+    FAUST_r/
+      test_pairs.txt            # optional: pairs for axiomatic methods
+      train.txt, test.txt       # optional: explicit split (one name a line)
+      vtx_5k/
+        tr_reg_000.off
+        corres/tr_reg_000.vts       # 1-based vertex of each template landmark
+        corres/tr_reg_000.sym.vts   # 1-based vertex of the mirrored landmark
+
+Line ``i`` of every shape's ``.vts`` is the same template point, so the
+direct ground truth pairs ``A.vts[i]`` with ``B.vts[i]``, the symmetric one
+``A.vts[i]`` with ``B.sym.vts[i]`` and the self-symmetry of A ``A.vts[i]``
+with ``A.sym.vts[i]``. Landmarks are returned 0-based.
+
+Splits: ``train.txt``/``test.txt`` when present; otherwise FAUST_r's protocol
+(``tr_reg_000``-``079`` train, ``080``-``099`` test) when the names match it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+import os
+import re
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from dfmjax.errors import DfmError
+from dfmjax.mesh import Mesh, load_mesh, total_area
+from dfmjax.spectral import Basis, fmap_from_landmarks, laplacian_basis
+
+__all__ = ["ShapeDataset", "GroundTruth", "read_vts", "read_pairs", "MESH_EXTENSIONS"]
+
+MESH_EXTENSIONS = (".off", ".ply", ".obj")
+
+
+def read_vts(path: str, n_vertices: Optional[int] = None, expected_len: Optional[int] = None) -> np.ndarray:
+    """Read a ``.vts`` file (1-based vertex indices, one a line) as ``(L,) int64`` 0-based.
+
+    Raises :class:`DfmError` naming the file when it is missing, unreadable,
+    of the wrong length or indexes a vertex that does not exist.
+    """
+    if not os.path.isfile(path):
+        raise DfmError(f"{path}: ground-truth file is missing")
+    try:
+        vals = np.loadtxt(path, dtype=np.float64, ndmin=1)
+    except Exception as e:
+        raise DfmError(f"{path}: cannot parse ground truth ({e})") from None
+    if vals.ndim != 1 or len(vals) == 0:
+        raise DfmError(f"{path}: ground truth must be one integer per line")
+    if not np.all(vals == np.round(vals)):
+        raise DfmError(f"{path}: ground truth holds non-integer values")
+    idx = vals.astype(np.int64) - 1
+    if expected_len is not None and len(idx) != expected_len:
+        raise DfmError(f"{path}: has {len(idx)} landmarks, expected {expected_len} (as in the other shapes)")
+    if idx.min() < 0 or (n_vertices is not None and idx.max() >= n_vertices):
+        raise DfmError(
+            f"{path}: vertex index out of range 1..{n_vertices} (found {idx.min() + 1}..{idx.max() + 1})"
+        )
+    return idx
+
+
+def read_pairs(path: str) -> List[Tuple[str, str]]:
+    """Read a pairs file: two shape names per line (whitespace separated)."""
+    if not os.path.isfile(path):
+        raise DfmError(f"{path}: pairs file is missing")
+    pairs = []
+    with open(path) as f:
+        for ln, line in enumerate(f, 1):
+            parts = line.split()
+            if not parts or parts[0].startswith("#"):
+                continue
+            if len(parts) != 2:
+                raise DfmError(f"{path}:{ln}: expected two shape names, got {line.strip()!r}")
+            pairs.append((parts[0], parts[1]))
+    if not pairs:
+        raise DfmError(f"{path}: no pairs")
+    return pairs
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundTruth:
+    """Paired landmark rows for one map from ``src`` to ``tgt`` (0-based vertex indices).
+
+    ``src[i]`` on the source shape corresponds to ``tgt[i]`` on the target.
+    """
+
+    src: np.ndarray
+    tgt: np.ndarray
+    kind: str  # "direct" | "symmetric" | "self_symmetry"
+
+
+def _find_mesh_dir(root: str) -> str:
+    def has_meshes(d):
+        return os.path.isdir(d) and any(f.lower().endswith(MESH_EXTENSIONS) for f in os.listdir(d))
+
+    if not os.path.isdir(root):
+        raise DfmError(f"{root}: dataset root does not exist")
+    if has_meshes(root):
+        return root
+    subs = sorted(
+        os.path.join(root, d)
+        for d in os.listdir(root)
+        if has_meshes(os.path.join(root, d)) and os.path.isdir(os.path.join(root, d, "corres"))
+    )
+    if len(subs) == 1:
+        return subs[0]
+    if not subs:
+        raise DfmError(f"{root}: no mesh files (.off/.ply/.obj) here or in a sub-folder with corres/")
+    raise DfmError(f"{root}: several mesh folders ({', '.join(os.path.basename(s) for s in subs)}); pass one")
+
+
+_FAUST_RE = re.compile(r"^tr_reg_(\d{3})$")
+
+
+class ShapeDataset:
+    """A read-only view of a dataset root; meshes, bases and ground truth load lazily.
+
+    Meshes are loaded as they are on disk (no scale change); eigenbases are
+    computed on the mesh scaled to unit total area (so eigenvalues are
+    comparable across datasets) and cached by content.
+    """
+
+    def __init__(self, root: str, validate: bool = True):
+        self.root = os.path.abspath(root)
+        self.mesh_dir = _find_mesh_dir(self.root)
+        self.corres_dir = os.path.join(self.mesh_dir, "corres")
+        self._validate = validate
+        files = {}
+        for f in sorted(os.listdir(self.mesh_dir)):
+            stem, ext = os.path.splitext(f)
+            if ext.lower() in MESH_EXTENSIONS:
+                files.setdefault(stem, os.path.join(self.mesh_dir, f))
+        self._files = files
+        self.names: List[str] = sorted(files, key=_natural_key)
+        self._n_landmarks: Optional[int] = None
+
+    def __repr__(self):
+        return f"ShapeDataset({self.root!r}, {len(self.names)} shapes)"
+
+    def __len__(self):
+        return len(self.names)
+
+    def mesh_path(self, name: str) -> str:
+        if name not in self._files:
+            raise DfmError(f"{self.root}: no shape named {name!r}")
+        return self._files[name]
+
+    @functools.lru_cache(maxsize=None)
+    def mesh(self, name: str) -> Mesh:
+        """The mesh as stored (vertex order kept)."""
+        return load_mesh(self.mesh_path(name), validate=self._validate, name=name)
+
+    @functools.lru_cache(maxsize=None)
+    def area(self, name: str) -> float:
+        return total_area(self.mesh(name))
+
+    @functools.lru_cache(maxsize=None)
+    def basis(self, name: str, k: int) -> Basis:
+        """The first k eigenpairs of the unit-area-normalised mesh."""
+        m = self.mesh(name)
+        scaled = m.replace(vertices=m.vertices / np.sqrt(self.area(name)))
+        return laplacian_basis(scaled, k)
+
+    def _vts(self, name: str, suffix: str) -> np.ndarray:
+        path = os.path.join(self.corres_dir, name + suffix)
+        lm = read_vts(path, self.mesh(name).n_vertices, self._n_landmarks)
+        if self._n_landmarks is None:
+            self._n_landmarks = len(lm)
+        return lm
+
+    @functools.lru_cache(maxsize=None)
+    def landmarks(self, name: str) -> np.ndarray:
+        """``(L,) int64`` 0-based vertex of each template landmark (``corres/<name>.vts``)."""
+        return self._vts(name, ".vts")
+
+    @functools.lru_cache(maxsize=None)
+    def sym_landmarks(self, name: str) -> np.ndarray:
+        """``(L,) int64`` vertex of each mirrored template landmark (``corres/<name>.sym.vts``)."""
+        return self._vts(name, ".sym.vts")
+
+    def has_symmetry(self, name: str) -> bool:
+        return os.path.isfile(os.path.join(self.corres_dir, name + ".sym.vts"))
+
+    # ---- ground truth -------------------------------------------------------------
+    def ground_truth(self, src: str, tgt: str, kind: str) -> GroundTruth:
+        """Landmark pairs for the map ``src -> tgt`` of the given kind.
+
+        ``kind``: ``"direct"`` (``src.vts`` with ``tgt.vts``), ``"symmetric"``
+        (``src.vts`` with ``tgt.sym.vts``) or ``"self_symmetry"`` (``src.vts``
+        with ``src.sym.vts``; ``tgt`` must equal ``src``).
+        """
+        if kind == "direct":
+            return GroundTruth(self.landmarks(src), self.landmarks(tgt), kind)
+        if kind == "symmetric":
+            return GroundTruth(self.landmarks(src), self.sym_landmarks(tgt), kind)
+        if kind == "self_symmetry":
+            if src != tgt:
+                raise ValueError("self_symmetry ground truth needs src == tgt")
+            return GroundTruth(self.landmarks(src), self.sym_landmarks(src), kind)
+        raise ValueError(f"unknown ground-truth kind {kind!r}")
+
+    def gt_fmap(self, src: str, tgt: str, kind: str, k: int) -> np.ndarray:
+        """Ground-truth functional map ``C_src->tgt`` ``(k, k) float64`` (SPEC.md formula)."""
+        gt = self.ground_truth(src, tgt, kind)
+        return fmap_from_landmarks(self.basis(src, k).evecs, self.basis(tgt, k).evecs, gt.src, gt.tgt)
+
+    def gt_p2p(self, src: str, tgt: str, kind: str) -> np.ndarray:
+        """A full vertex map ``src -> tgt`` ``(n_src,)`` from the ground-truth landmarks.
+
+        Landmark vertices take their (first listed) ground-truth image; other
+        vertices take the image of their nearest landmark vertex (Euclidean).
+        """
+        from scipy.spatial import cKDTree
+
+        gt = self.ground_truth(src, tgt, kind)
+        verts = self.mesh(src).vertices
+        uniq, first = np.unique(gt.src, return_index=True)
+        nearest = cKDTree(verts[uniq]).query(verts)[1]
+        return gt.tgt[first][nearest]
+
+    # ---- splits and pairs -----------------------------------------------------------
+    def split(self, which: str) -> List[str]:
+        """Shape names of ``"train"``, ``"test"`` or ``"all"``."""
+        if which == "all":
+            return list(self.names)
+        if which not in ("train", "test"):
+            raise DfmError(f"unknown split {which!r}: expected train, test or all")
+        for base in (self.root, self.mesh_dir):
+            path = os.path.join(base, f"{which}.txt")
+            if os.path.isfile(path):
+                with open(path) as f:
+                    names = [ln.strip() for ln in f if ln.strip() and not ln.startswith("#")]
+                missing = [n for n in names if n not in self._files]
+                if missing:
+                    raise DfmError(f"{path}: names with no mesh: {', '.join(missing[:5])}")
+                return names
+        nums = [_FAUST_RE.match(n) for n in self.names]
+        if self.names and all(nums):
+            ids = {n: int(m.group(1)) for n, m in zip(self.names, nums)}
+            return [n for n in self.names if (ids[n] < 80) == (which == "train")]
+        raise DfmError(
+            f"{self.root}: no {which}.txt split file, and the shape names do not follow FAUST_r's protocol"
+        )
+
+    def pairs(self, spec: str) -> List[Tuple[str, str]]:
+        """Pairs from a spec: ``"test"``/``"train"``/``"all"`` (all ordered pairs of distinct
+        shapes of that split) or a path to a pairs file."""
+        if spec in ("train", "test", "all"):
+            names = self.split(spec)
+            return [(a, b) for a, b in itertools.permutations(names, 2)]
+        pairs = read_pairs(spec)
+        for a, b in pairs:
+            self.mesh_path(a)
+            self.mesh_path(b)
+        return pairs
+
+
+def _natural_key(s: str):
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]

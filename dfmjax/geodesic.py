@@ -1,0 +1,175 @@
+"""Exact geodesic distances between vertex pairs (MMP via ``tvb-gdist``), cached.
+
+Evaluating a point map needs ``d(gt_i, pred_i)`` on the target for every
+landmark ``i``. Exact single-source propagation costs ~65 ms on a 5k-vertex
+FAUST_r shape, so :class:`GeodesicDistances` combines two exact sources, both
+cached on disk by mesh content:
+
+1. a *local* sparse matrix of every vertex pair closer than ``cutoff`` (in
+   units of sqrt(total area); computed once per shape with a truncated
+   propagation from every vertex, ~20 s on FAUST_r), which answers all queries
+   of a good map;
+2. *full rows* from individual source vertices, computed only for queries
+   beyond the cutoff, and kept, so that later pairs with the same target reuse
+   them (ground-truth landmarks repeat across pairs).
+
+Both are MMP-exact, so every reported error is exact (``mode="exact"``). A
+cheaper ``mode="dijkstra"`` (shortest paths along mesh edges; overestimates
+by ~5% on FAUST_r) exists for quick looks and is labelled so in every output.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from typing import Dict, Optional
+
+import numpy as np
+import scipy.sparse as sp
+
+from dfmjax.cache import atomic_save_npz, cache_dir, content_key
+from dfmjax.mesh import Mesh, total_area
+
+__all__ = ["GeodesicDistances", "MODES"]
+
+MODES = ("exact", "dijkstra")
+
+
+def _gdist_inputs(mesh: Mesh):
+    return np.ascontiguousarray(mesh.vertices, np.float64), np.ascontiguousarray(mesh.faces, np.int32)
+
+
+def _full_row(args) -> np.ndarray:
+    v, f, s = args
+    import gdist
+
+    return gdist.compute_gdist(v, f, np.array([s], np.int32)).astype(np.float32)
+
+
+class GeodesicDistances:
+    """Geodesic distances on one mesh, in the mesh's own units.
+
+    Args:
+      mesh: the (target) mesh.
+      mode: ``"exact"`` (MMP) or ``"dijkstra"`` (mesh-edge shortest paths, approximate).
+      cutoff: radius of the precomputed local matrix, as a fraction of sqrt(total area).
+      use_cache: read/write the on-disk cache.
+      workers: processes for computing full rows.
+    """
+
+    def __init__(self, mesh: Mesh, mode: str = "exact", cutoff: float = 0.2, use_cache: bool = True, workers: int = 1):
+        if mode not in MODES:
+            raise ValueError(f"unknown geodesic mode {mode!r}: expected one of {MODES}")
+        self.mesh = mesh
+        self.mode = mode
+        self.sqrt_area = float(np.sqrt(total_area(mesh)))
+        self.cutoff = float(cutoff) * self.sqrt_area
+        self.use_cache = use_cache
+        self.workers = workers
+        self._key = content_key(mesh.vertices, mesh.faces, mode=mode, cutoff=float(cutoff), v=1)
+        self._dir = os.path.join(cache_dir(), "geodesic", self._key)
+        self._local: Optional[sp.csr_matrix] = None
+        self._rows: Dict[int, np.ndarray] = {}
+        self._rows_loaded = False
+
+    # ---- cached pieces ----------------------------------------------------------------
+    def _local_matrix(self) -> sp.csr_matrix:
+        if self._local is not None:
+            return self._local
+        path = os.path.join(self._dir, "local.npz")
+        if self.use_cache and os.path.exists(path):
+            with np.load(path) as z:
+                self._local = sp.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=tuple(z["shape"]))
+            return self._local
+        v, f = _gdist_inputs(self.mesh)
+        if self.mode == "exact":
+            import gdist
+
+            S = gdist.local_gdist_matrix(v, f, max_distance=self.cutoff)
+        else:
+            S = self._dijkstra_local(v, f)
+        S = sp.csr_matrix(S, dtype=np.float32)
+        S = S.maximum(S.T).tocsr()  # MMP is symmetric up to round-off; make lookups order-free
+        S.sort_indices()
+        if self.use_cache:
+            atomic_save_npz(path, data=S.data, indices=S.indices, indptr=S.indptr, shape=np.array(S.shape))
+        self._local = S
+        return S
+
+    def _edge_graph(self, v, f) -> sp.csr_matrix:
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).astype(np.int64)
+        w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+        g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(v), len(v))).tocsr()
+        return g.maximum(g.T)
+
+    def _dijkstra_local(self, v, f) -> sp.csr_matrix:
+        from scipy.sparse.csgraph import dijkstra
+
+        D = dijkstra(self._edge_graph(v, f), limit=self.cutoff)
+        D[~np.isfinite(D)] = 0
+        return sp.csr_matrix(D)
+
+    def _load_rows(self):
+        if self._rows_loaded:
+            return
+        self._rows_loaded = True
+        if not self.use_cache:
+            return
+        for p in sorted(glob.glob(os.path.join(self._dir, "rows-*.npz"))):
+            try:
+                with np.load(p) as z:
+                    for s, r in zip(z["sources"], z["rows"]):
+                        self._rows[int(s)] = r
+            except Exception:
+                continue  # a foreign/corrupt file: its rows are recomputed
+
+    def _ensure_rows(self, sources: np.ndarray) -> None:
+        self._load_rows()
+        missing = np.array(sorted({int(s) for s in sources} - self._rows.keys()), dtype=np.int64)
+        if len(missing) == 0:
+            return
+        v, f = _gdist_inputs(self.mesh)
+        if self.mode == "exact":
+            from dfmjax.parallel import map_with_progress
+
+            rows = map_with_progress(
+                _full_row, [(v, f, int(s)) for s in missing], desc=f"geodesics {self.mesh.name}",
+                progress=len(missing) > 500, workers=self.workers,
+            )
+            rows = np.stack(rows)
+        else:
+            from scipy.sparse.csgraph import dijkstra
+
+            rows = dijkstra(self._edge_graph(v, f), indices=missing).astype(np.float32)
+        for s, r in zip(missing, rows):
+            self._rows[int(s)] = r
+        if self.use_cache:
+            atomic_save_npz(
+                os.path.join(self._dir, f"rows-{content_key(missing)[:16]}.npz"), sources=missing, rows=rows
+            )
+
+    # ---- queries ------------------------------------------------------------------------
+    def pairwise(self, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+        """Distances ``d(src[i], dst[i])``, ``(L,) float64``, in mesh units."""
+        src = np.asarray(src, dtype=np.int64).ravel()
+        dst = np.asarray(dst, dtype=np.int64).ravel()
+        if src.shape != dst.shape:
+            raise ValueError("src and dst must have the same length")
+        n = self.mesh.n_vertices
+        if len(src) and (src.min() < 0 or dst.min() < 0 or src.max() >= n or dst.max() >= n):
+            raise ValueError(f"vertex index out of range for {self.mesh.name} ({n} vertices)")
+        S = self._local_matrix()
+        out = np.asarray(S[src, dst], dtype=np.float64).ravel()
+        same = src == dst
+        out[same] = 0.0
+        todo = np.flatnonzero((out == 0) & ~same)
+        if len(todo):
+            self._ensure_rows(src[todo])
+            out[todo] = [self._rows[int(s)][d] for s, d in zip(src[todo], dst[todo])]
+        return out
+
+    def rows(self, sources: np.ndarray) -> np.ndarray:
+        """Full distance rows ``(len(sources), n) float32`` from each source vertex."""
+        sources = np.asarray(sources, dtype=np.int64).ravel()
+        self._ensure_rows(sources)
+        return np.stack([self._rows[int(s)] for s in sources])

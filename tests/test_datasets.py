@@ -1,0 +1,124 @@
+import os
+
+import numpy as np
+import pytest
+
+from dfmjax.datasets import ShapeDataset, read_vts
+from dfmjax.errors import DfmError
+from dfmjax.geodesic import GeodesicDistances
+from dfmjax.metrics import cumulative_curve, landmark_errors, map_error
+from dfmjax.pointmaps_np import p2p_from_fmap_np
+
+A, B = "tr_reg_080", "tr_reg_085"
+
+
+@pytest.fixture(scope="module")
+def faust(faust_root):
+    return ShapeDataset(faust_root)
+
+
+@pytest.fixture(scope="module")
+def geo_b(faust):
+    return GeodesicDistances(faust.mesh(B), cutoff=0.08)
+
+
+@pytest.mark.realdata
+def test_layout_and_split(faust):
+    assert len(faust) == 100
+    assert faust.split("train")[0] == "tr_reg_000" and len(faust.split("train")) == 80
+    assert len(faust.split("test")) == 20
+    pairs = faust.pairs("test")
+    assert len(pairs) == 380 and all(a != b for a, b in pairs)
+    assert len(faust.landmarks(A)) == 5000 and faust.landmarks(A).min() >= 0
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("kind", ["direct", "symmetric"])
+def test_ground_truth_scores_zero_on_unambiguous_landmarks(faust, geo_b, kind):
+    gt = faust.ground_truth(A, B, kind)
+    # Landmarks whose source vertex is shared with a landmark that has another
+    # target are ambiguous for any vertex map (SPEC.md): keep the others.
+    uniq, inv = np.unique(gt.src, return_inverse=True)
+    n_targets = np.array([len(set(gt.tgt[inv == u])) for u in range(len(uniq))])
+    clean = n_targets[inv] == 1
+    p2p = faust.gt_p2p(A, B, kind)
+    errs = landmark_errors(p2p, gt, geo_b)
+    assert clean.mean() > 0.5
+    assert np.all(errs[clean] == 0)
+    # On all landmarks the ground-truth vertex map sits at the documented floor (~0.43).
+    assert 0.3 < 100 * errs.mean() < 0.6
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("kind", ["direct", "symmetric"])
+def test_gt_fmap_orthogonality_and_recovered_map(faust, geo_b, kind):
+    C = faust.gt_fmap(A, B, kind, 30)
+    ortho = np.linalg.norm(C.T @ C - np.eye(30))
+    print(f"{kind}: ||C^T C - I||_F = {ortho:.3f} at k=30")
+    assert ortho < (0.5 if kind == "direct" else 1.2)
+    p2p_ab = p2p_from_fmap_np(faust.gt_fmap(B, A, kind, 30), faust.basis(B, 30).evecs, faust.basis(A, 30).evecs)
+    err = map_error(p2p_ab, faust.ground_truth(A, B, kind), geo_b)
+    print(f"{kind}: error of the spectral NN map from C_gt (k=30) = {err:.2f}")
+    assert err < 8.0
+
+
+@pytest.mark.realdata
+def test_self_symmetry_twice_is_identity(faust):
+    lm, sym = faust.landmarks(A), faust.sym_landmarks(A)
+    p2p = faust.gt_p2p(A, A, "self_symmetry")
+    twice = p2p[p2p[lm]]
+    v = faust.mesh(A).vertices
+    d = np.linalg.norm(v[twice] - v[lm], axis=1)
+    rel = d / np.sqrt(faust.area(A))
+    print(f"self-symmetry twice: mean |x - s(s(x))| / sqrt(area) = {rel.mean():.4f}, exact for {np.mean(d == 0):.0%}")
+    # vertex-level composition is exact only up to the vertex spacing (~0.015)
+    assert rel.mean() < 0.015 and np.mean(d == 0) > 0.2
+    C = faust.gt_fmap(A, A, "self_symmetry", 30)
+    assert np.linalg.norm(C @ C - np.eye(30)) < 1.0
+
+
+@pytest.mark.realdata
+def test_metric_matches_exact_gdist_within_1pct(faust):
+    import gdist
+
+    rng = np.random.default_rng(0)
+    for name in (A, B):
+        mesh = faust.mesh(name)
+        geo = GeodesicDistances(mesh, cutoff=0.05)
+        src = rng.choice(mesh.n_vertices, 4, replace=False)
+        dst = rng.choice(mesh.n_vertices, 200)
+        v, f = mesh.vertices, mesh.faces.astype(np.int32)
+        ours = np.concatenate([geo.pairwise(np.full(200, s), dst) for s in src])
+        ref = np.concatenate([gdist.compute_gdist(v, f, np.array([s], np.int32))[dst] for s in src])
+        # near pairs come from the local matrix, far ones from full rows: both exact
+        assert np.all(np.abs(ours - ref) <= 0.01 * ref + 1e-6)
+        assert (ours < geo.cutoff).any() and (ours > geo.cutoff).any()
+
+
+def test_cumulative_curve():
+    c = cumulative_curve(np.array([0.0, 0.1, 0.2, 0.3]), np.array([0.0, 0.15, 1.0]))
+    np.testing.assert_allclose(c, [0.25, 0.5, 1.0])
+
+
+def test_bad_ground_truth_files(tmp_path):
+    d = tmp_path / "ds" / "meshes"
+    (d / "corres").mkdir(parents=True)
+    (d / "a.off").write_text("OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n")
+    ds = ShapeDataset(str(tmp_path / "ds"))
+    with pytest.raises(DfmError, match="ground-truth file is missing"):
+        ds.landmarks("a")
+    (d / "corres" / "a.vts").write_text("1\n2\n9\n")
+    with pytest.raises(DfmError, match="out of range"):
+        ds.landmarks("a")
+    (d / "corres" / "a.vts").write_text("1\n2\nx\n")
+    with pytest.raises(DfmError, match="cannot parse"):
+        ds.landmarks("a")
+    (d / "corres" / "a.vts").write_text("1\n2\n3\n")
+    assert list(ds.landmarks("a")) == [0, 1, 2]
+    (d / "corres" / "a.sym.vts").write_text("1\n2\n")
+    with pytest.raises(DfmError, match="expected 3"):
+        ds.sym_landmarks("a")
+    with pytest.raises(DfmError, match="no shape named"):
+        ds.mesh("zzz")
+    with pytest.raises(DfmError, match="split"):
+        ds.split("train")
