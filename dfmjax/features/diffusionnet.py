@@ -27,7 +27,8 @@ key                 shape, dtype   meaning
 ``mass``            (P,) f32       lumped vertex areas (0 on padding)
 ``evals``           (k,) f32       Laplace-Beltrami eigenvalues (unit area)
 ``evecs``           (P, k) f32     mass-orthonormal eigenvectors (0 on padding)
-``grad_rows``       (E,) i32       gradient operator COO: output vertex
+``grad_evecs_x/y`` (P, k) f32     G_x Phi, G_y Phi ("spectral" gradient mode)
+``grad_rows``       (E,) i32       gradient operator COO: output vertex ("sparse" mode)
 ``grad_cols``       (E,) i32       gradient operator COO: input vertex
 ``grad_x/grad_y``   (E,) f32       X / Y components (0 on padding)
 ``wks``             (P, n_wks) f32 only when ``cfg.input`` uses WKS
@@ -48,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dfmjax.errors import DfmError
-from dfmjax.features.operators import mesh_operators, pointcloud_operators
+from dfmjax.features.operators import gradient_matrices, mesh_operators, pointcloud_operators
 from dfmjax.mesh import Mesh, normalize_area
 from dfmjax.spectral import laplacian_basis
 
@@ -87,6 +88,13 @@ class DiffusionNetConfig:
       up_axis: vertical axis for augmentation (FAUST_r: 1 = y).
       aug_rotate: random rotation about ``up_axis`` in :func:`augment`.
       aug_scale: anisotropic scaling by factors in ``[1 - s, 1 + s]`` per axis.
+      gradient_mode: how the gradient of the diffused features is applied.
+        ``"spectral"`` (default, fastest on CPU): the diffused features lie in
+        the span of the eigenvectors, so ``G (Phi c) = (G Phi) c`` with the
+        precomputed dense ``(P, k)`` matrices ``G_x Phi, G_y Phi``
+        (inputs ``grad_evecs_x/y``): two dense products, no scatter.
+        ``"sparse"``: the COO operator applied with ``segment_sum`` (inputs
+        ``grad_rows/cols/x/y``). Both give the same result (tested).
       point_cloud: ignore faces; use a kNN gradient and the robust Laplacian.
       k_nn: neighbours for the point-cloud mode.
     """
@@ -105,10 +113,13 @@ class DiffusionNetConfig:
     up_axis: int = 1
     aug_rotate: bool = True
     aug_scale: float = 0.1
+    gradient_mode: str = "spectral"
     point_cloud: bool = False
     k_nn: int = 30
 
     def __post_init__(self):
+        if self.gradient_mode not in ("spectral", "sparse"):
+            raise DfmError(f"DiffusionNetConfig.gradient_mode must be 'spectral' or 'sparse', got {self.gradient_mode!r}")
         if self.input not in ("xyz", "wks", "xyz+wks"):
             raise DfmError(f"DiffusionNetConfig.input must be 'xyz', 'wks' or 'xyz+wks', got {self.input!r}")
         if self.up_axis not in (0, 1, 2):
@@ -128,20 +139,26 @@ FULL_CONFIG = DiffusionNetConfig(width=128, n_blocks=4, out_dim=128, k_eig=128, 
 # ----------------------------------------------------------------------------- preprocessing
 
 
-def _assemble(xyz, mass, evals, evecs, op, wks) -> Dict[str, np.ndarray]:
+def _assemble(xyz, mass, evals, evecs, op, wks, cfg) -> Dict[str, np.ndarray]:
     n = len(xyz)
     out = {
         "xyz": np.asarray(xyz, np.float32),
         "mass": np.asarray(mass, np.float32),
         "evals": np.asarray(evals, np.float32),
         "evecs": np.asarray(evecs, np.float32),
-        "grad_rows": np.asarray(op["rows"], np.int32),
-        "grad_cols": np.asarray(op["cols"], np.int32),
-        "grad_x": np.asarray(op["gx"], np.float32),
-        "grad_y": np.asarray(op["gy"], np.float32),
         "vertex_idx": np.arange(n, dtype=np.int32),
         "vertex_to_point": np.arange(n, dtype=np.int32),
     }
+    if cfg.gradient_mode == "sparse":
+        out["grad_rows"] = np.asarray(op["rows"], np.int32)
+        out["grad_cols"] = np.asarray(op["cols"], np.int32)
+        out["grad_x"] = np.asarray(op["gx"], np.float32)
+        out["grad_y"] = np.asarray(op["gy"], np.float32)
+    else:
+        gxm, gym = gradient_matrices(op, n)
+        ev = np.asarray(evecs, np.float64)
+        out["grad_evecs_x"] = np.asarray(gxm @ ev, np.float32)
+        out["grad_evecs_y"] = np.asarray(gym @ ev, np.float32)
     if wks is not None:
         out["wks"] = np.asarray(wks, np.float32)
     return out
@@ -172,7 +189,7 @@ def preprocess(mesh: Mesh, basis=None, cfg: DiffusionNetConfig = CPU_CONFIG) -> 
     b = laplacian_basis(m, cfg.k_eig)
     op = mesh_operators(m)
     wks = _wks_of(b.evals, b.evecs, cfg) if "wks" in cfg.input else None
-    return _assemble(m.vertices, b.mass, b.evals, b.evecs, op, wks)
+    return _assemble(m.vertices, b.mass, b.evals, b.evecs, op, wks, cfg)
 
 
 def preprocess_points(points: np.ndarray, cfg: DiffusionNetConfig = CPU_CONFIG) -> Dict[str, np.ndarray]:
@@ -205,12 +222,15 @@ def preprocess_points(points: np.ndarray, cfg: DiffusionNetConfig = CPU_CONFIG) 
 
     e = cached_arrays("dn_pc_basis", content_key(p, k=int(cfg.k_eig), knn=int(cfg.k_nn), v=1), eig)
     wks = _wks_of(e["evals"], e["evecs"], cfg) if "wks" in cfg.input else None
-    return _assemble(p, ops["mass"], e["evals"], e["evecs"], ops, wks)
+    return _assemble(p, ops["mass"], e["evals"], e["evecs"], ops, wks, cfg)
 
 
 def sizes(inputs: Dict[str, np.ndarray]) -> Dict[str, int]:
-    """Padded-axis sizes: ``{"p": vertices, "e": gradient entries}``."""
-    return {"p": int(inputs["xyz"].shape[0]), "e": int(inputs["grad_rows"].shape[0])}
+    """Padded-axis sizes: ``{"p": vertices}`` (and ``"e"``: gradient entries in ``"sparse"`` mode)."""
+    out = {"p": int(inputs["xyz"].shape[0])}
+    if "grad_rows" in inputs:
+        out["e"] = int(inputs["grad_rows"].shape[0])
+    return out
 
 
 def pad(inputs: Dict[str, np.ndarray], sizes: Dict[str, int]) -> Dict[str, np.ndarray]:
@@ -221,16 +241,19 @@ def pad(inputs: Dict[str, np.ndarray], sizes: Dict[str, int]) -> Dict[str, np.nd
     rows never influence real rows. ``vertex_to_point`` (length = number of mesh
     vertices) is left unpadded.
     """
-    n, e = inputs["xyz"].shape[0], inputs["grad_rows"].shape[0]
-    P, E = int(sizes["p"]), int(sizes["e"])
-    if P < n or E < e:
-        raise DfmError(f"pad: sizes {sizes} smaller than the inputs' {{'p': {n}, 'e': {e}}}")
+    own = globals()["sizes"](inputs)
+    if any(int(sizes[k]) < v for k, v in own.items()):
+        raise DfmError(f"pad: sizes {sizes} smaller than the inputs' {own}")
+    n, P = own["p"], int(sizes["p"])
     out = {}
     for k, a in inputs.items():
         if k == "vertex_to_point" or k == "evals":
             out[k] = a
-        elif k.startswith("grad_"):
-            out[k] = np.pad(a, (0, E - e))
+        elif k in ("grad_rows", "grad_cols"):
+            # padded entries (value 0) point at the last row: keeps rows sorted
+            out[k] = np.pad(a, (0, int(sizes["e"]) - own["e"]), constant_values=P - 1)
+        elif k in ("grad_x", "grad_y"):
+            out[k] = np.pad(a, (0, int(sizes["e"]) - own["e"]))
         else:
             out[k] = np.pad(a, [(0, P - n)] + [(0, 0)] * (a.ndim - 1))
     mask = np.zeros(P, np.float32)
@@ -289,10 +312,14 @@ class DiffusionBlock(nn.Module):
         t = jnp.exp(log_t)
         evecs, mass, evals = inputs["evecs"], inputs["mass"], inputs["evals"]
         spec = evecs.T @ (mass[:, None] * x)  # (k, C)
-        xd = evecs @ (jnp.exp(-evals[:, None] * t[None, :]) * spec)  # (P, C)
+        coef = jnp.exp(-evals[:, None] * t[None, :]) * spec  # (k, C)
+        xd = evecs @ coef  # (P, C)
         feats = [x, xd]
         if cfg.gradient_features:
-            gx, gy = spatial_gradient(xd, inputs)
+            if cfg.gradient_mode == "spectral":
+                gx, gy = inputs["grad_evecs_x"] @ coef, inputs["grad_evecs_y"] @ coef
+            else:
+                gx, gy = spatial_gradient(xd, inputs)
             a_re = nn.Dense(C, use_bias=False, name="grad_re")
             dots = gx * a_re(gx) + gy * a_re(gy)
             if cfg.gradient_rotations:

@@ -60,6 +60,7 @@ __all__ = [
     "neighbor_counts",
     "build_pyramid",
     "pyramid_levels",
+    "level_radii",
     "cached_pyramid",
     "calibrate_limits",
     "pyramid_sizes",
@@ -140,20 +141,16 @@ def radius_neighbors(
     return idx.astype(np.int32)
 
 
-def pyramid_levels(points: np.ndarray, first_dl: Optional[float], num_levels: int) -> List[np.ndarray]:
+def pyramid_levels(points: np.ndarray, first_dl: float, num_levels: int) -> List[np.ndarray]:
     """The sub-sampled points of every level, ``[(p_0, 3), ..., (p_{L-1}, 3)]`` float64.
 
-    ``first_dl = None`` keeps the input points as level 0 (no first
-    sub-sampling); level ``l >= 1`` then uses step ``2^l`` times the median
-    nearest-neighbour spacing... no: it requires a step, so ``first_dl`` must
-    be given whenever ``num_levels > 1``.
+    Level 0 is ``points`` sub-sampled with step ``first_dl``; level ``l``
+    sub-samples level ``l - 1`` with step ``first_dl * 2**l``.
     """
     if num_levels < 1:
         raise DfmError(f"num_levels must be >= 1, got {num_levels}")
-    if first_dl is None:
-        if num_levels > 1:
-            raise DfmError("a multi-level pyramid needs a first grid step (first_subsampling_dl)")
-        return [np.asarray(points, dtype=np.float64)]
+    if first_dl is None or not first_dl > 0:
+        raise DfmError(f"the first grid step must be positive, got {first_dl}")
     levels = [grid_subsample(points, first_dl)]
     for l in range(1, num_levels):
         levels.append(grid_subsample(levels[-1], first_dl * 2**l))
@@ -170,7 +167,7 @@ def build_pyramid(
     vertices: np.ndarray,
     faces: np.ndarray,
     *,
-    first_dl: Optional[float],
+    first_dl: float,
     num_levels: int,
     conv_radius: float,
     neighbor_limits: Optional[Sequence[int]] = None,
@@ -182,12 +179,10 @@ def build_pyramid(
     Args:
       vertices: ``(n, 3)`` mesh vertices.
       faces: ``(m, 3)`` triangles (used for the unit-area scaling).
-      first_dl: level-0 grid step on the normalised shape (paper: 0.03);
-        ``None``: no sub-sampling (one level only).
+      first_dl: level-0 grid step on the normalised shape (paper: 0.03).
       num_levels: number of levels ``L``.
       conv_radius: neighbourhood radius at level ``l`` in units of ``dl_l``
-        (KPConv/GeomFmaps: 2.5). Without sub-sampling the radius is
-        ``conv_radius`` times the median nearest-neighbour distance.
+        (KPConv/GeomFmaps: 2.5).
       neighbor_limits: ``L`` maximal neighbourhood sizes (``None``: keep all).
       pool_limits: ``L - 1`` maximal pooling-neighbourhood sizes.
       normalize: centre and scale the mesh to unit area first.
@@ -202,7 +197,7 @@ def build_pyramid(
         raise DfmError(f"neighbor_limits has {len(neighbor_limits)} entries for {L} levels")
     if pool_limits is not None and len(pool_limits) != L - 1:
         raise DfmError(f"pool_limits has {len(pool_limits)} entries for {L - 1} pooling steps")
-    radii = _level_radii(levels, first_dl, conv_radius)
+    radii = level_radii(first_dl, conv_radius, L)
     out: Dict[str, np.ndarray] = {"xyz": levels[0].astype(np.float32)}
     out["vertex_idx"] = cKDTree(v).query(levels[0])[1].astype(np.int32)
     out["vertex_to_point"] = cKDTree(levels[0]).query(v)[1].astype(np.int32)
@@ -218,11 +213,9 @@ def build_pyramid(
     return out
 
 
-def _level_radii(levels: List[np.ndarray], first_dl: Optional[float], conv_radius: float) -> List[float]:
-    if first_dl is None:
-        d, _ = cKDTree(levels[0]).query(levels[0], k=2)
-        return [conv_radius * float(np.median(d[:, 1]))]
-    return [conv_radius * first_dl * 2**l for l in range(len(levels))]
+def level_radii(first_dl: float, conv_radius: float, num_levels: int) -> List[float]:
+    """Neighbourhood radius of every level: ``conv_radius * first_dl * 2**l``."""
+    return [conv_radius * first_dl * 2**l for l in range(num_levels)]
 
 
 def num_levels_of(inputs: Dict[str, np.ndarray]) -> int:
@@ -246,7 +239,7 @@ def cached_pyramid(mesh: Mesh, use_cache: bool = True, **params) -> Dict[str, np
 def calibrate_limits(
     meshes: Sequence[Mesh],
     *,
-    first_dl: Optional[float],
+    first_dl: float,
     num_levels: int,
     conv_radius: float,
     keep_ratio: float = 0.8,
@@ -270,7 +263,7 @@ def calibrate_limits(
     for mesh in meshes:
         v = _normalized_vertices(mesh.vertices, mesh.faces, normalize)
         levels = pyramid_levels(v, first_dl, num_levels)
-        radii = _level_radii(levels, first_dl, conv_radius)
+        radii = level_radii(first_dl, conv_radius, num_levels)
         for l in range(num_levels):
             conv[l].append(neighbor_counts(levels[l], levels[l], radii[l]))
             if l < num_levels - 1:

@@ -1,0 +1,627 @@
+"""KPConv feature extractor (Thomas et al. 2019) as adapted by GeomFmaps (Donati et al. 2020).
+
+Backbone interface (see :mod:`dfmjax.features`): :func:`preprocess`,
+:func:`sizes`, :func:`pad`, :class:`Backbone`, :func:`augment`, plus
+:class:`KPConvConfig` and the two named configurations :data:`PAPER` and
+:data:`CPU`.
+
+The convolution (rigid kernel points, linear influence, sum aggregation): for
+a query point ``x`` with neighbours ``y_h`` (within the level's radius) and
+features ``f_h``,
+
+    out(x) = sum_h sum_k max(0, 1 - |y_h - x - kp_k| / sigma) * f_h @ W_k
+
+with ``K`` kernel points ``kp_k`` (``W``: ``(K, C_in, C_out)``). At level ``l``
+(grid step ``dl_l = dl_0 2^l``) the influence extent is ``sigma = kp_extent *
+dl_l`` and the kernel points lie at a mean distance ``kernel_radius * sigma``
+from the centre, one of them at the centre (KPConv's ``'center'``
+disposition). The disposition is a deterministic optimisation (fixed seed) of
+a repulsion potential: reproducible across runs, identical at every level up
+to scale.
+
+The network (GeomFmaps' KPConv segmentation architecture, ``L`` levels, first
+width ``F``): level 0: ``simple(F)``, ``resnetb(2F)``; level ``l >= 1``:
+``resnetb_strided(2^l F)`` then ``resnetb(2^(l+1) F)``; the decoder goes back
+up with nearest up-sampling, concatenation of the encoder features of that
+level (skip) and a ``unary`` block of width ``2^l F`` (level 0: ``out_dim``).
+GeomFmaps used ``L = 5``, ``F = 128``, 128 output channels, 15 kernel points,
+grid step 0.03, radius 2.5 steps, extent 1 step.
+
+Normalisation: GeomFmaps used batch norm over all points of a batch. Here every
+shape is processed on its own (``vmap`` over shapes), so the default is a
+stateless masked *instance* norm: per-channel statistics over the shape's real
+points at that level, learnt scale and offset. It needs no running averages,
+is independent of padding and of point order, and behaves the same in training
+and inference. ``norm="none"`` uses a learnt bias only.
+
+Augmentation and precomputed neighbourhoods: GeomFmaps augments the points
+before computing neighbourhoods. Here the pyramid (sub-sampling, neighbour
+indices) is computed once per shape and cached, and :func:`augment` only
+transforms the coordinates: a rotation about the vertical axis preserves all
+distances, so the neighbour lists stay exact; the anisotropic scaling (factors
+in [0.9, 1.1]) changes distances by at most 10%, so the lists are those of the
+unscaled shape (a point near the radius may be kept or dropped differently
+than a recomputation would) -- an accepted approximation that keeps the data
+pipeline outside ``jit`` and cached. The optional jitter is added to level 0
+only (coarser levels are barycentres, where raw-point noise averages out).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Dict, Optional, Sequence, Tuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dfmjax.errors import DfmError
+from dfmjax.features import pyramid as _pyr
+from dfmjax.mesh import Mesh
+
+__all__ = [
+    "KPConvConfig",
+    "PAPER",
+    "CPU",
+    "kernel_disposition",
+    "kernel_points_for_level",
+    "kernel_weights",
+    "kpconv_apply",
+    "kpconv",
+    "masked_max_pool",
+    "nearest_upsample",
+    "MaskedNorm",
+    "KPConvLayer",
+    "UnaryBlock",
+    "SimpleBlock",
+    "ResnetBottleneckBlock",
+    "Backbone",
+    "preprocess",
+    "sizes",
+    "pad",
+    "augment",
+    "calibrate",
+    "init_params",
+    "count_params",
+]
+
+
+# --------------------------------------------------------------------------- config
+
+
+@dataclasses.dataclass(frozen=True)
+class KPConvConfig:
+    """KPConv backbone settings (hashable: usable as a static Flax attribute).
+
+    Pyramid (pre-processing, part of the cache key):
+      first_subsampling_dl: level-0 grid step on unit-area shapes (paper 0.03).
+      num_levels: pyramid levels ``L`` (GeomFmaps: 5).
+      conv_radius: neighbourhood radius in grid steps of the level (2.5).
+      neighbor_limits: ``L`` neighbourhood sizes (``None``: keep all), from
+        :func:`calibrate`.
+      pool_limits: ``L - 1`` pooling-neighbourhood sizes.
+      normalize_area: centre and scale every mesh to unit area first.
+
+    Convolution:
+      num_kernel_points: ``K`` (15).
+      kp_extent: influence extent ``sigma`` in grid steps of the level (1.0).
+      kernel_radius: mean kernel-point distance from the centre, in units of
+        ``sigma`` (KPConv: 1.5).
+      kernel_seed: seed of the kernel-point optimisation.
+
+    Network:
+      first_features: ``F``, the width of level 0 (GeomFmaps: 128).
+      out_dim: ``D``, descriptor channels (GeomFmaps: 128).
+      resnet_blocks: non-strided bottleneck blocks per level (1).
+      input_features: ``"ones_xyz"`` (a constant 1 and the coordinates, as
+        GeomFmaps) or ``"ones"``.
+      norm: ``"instance"`` (masked per-shape) or ``"none"``.
+      leaky_slope: negative slope of the leaky ReLU (0.2 in KPConv/TF).
+      final_activation: norm + leaky ReLU on the last unary block (GeomFmaps:
+        yes); ``False`` makes the last layer linear.
+
+    Augmentation (:func:`augment`):
+      up_axis: the vertical axis (FAUST_r: 1, y-up).
+      augment_rotation: random rotation about ``up_axis``.
+      scale_min, scale_max: anisotropic scaling range (0.9, 1.1).
+      augment_noise: std of Gaussian jitter on level-0 points (0: none).
+    """
+
+    first_subsampling_dl: float = 0.03
+    num_levels: int = 5
+    conv_radius: float = 2.5
+    neighbor_limits: Optional[Tuple[int, ...]] = None
+    pool_limits: Optional[Tuple[int, ...]] = None
+    normalize_area: bool = True
+    num_kernel_points: int = 15
+    kp_extent: float = 1.0
+    kernel_radius: float = 1.5
+    kernel_seed: int = 42
+    first_features: int = 128
+    out_dim: int = 128
+    resnet_blocks: int = 1
+    input_features: str = "ones_xyz"
+    norm: str = "instance"
+    leaky_slope: float = 0.2
+    final_activation: bool = True
+    up_axis: int = 1
+    augment_rotation: bool = True
+    scale_min: float = 0.9
+    scale_max: float = 1.1
+    augment_noise: float = 0.0
+
+    def __post_init__(self):
+        if self.num_levels < 1:
+            raise DfmError(f"KPConvConfig: num_levels must be >= 1, got {self.num_levels}")
+        if not self.first_subsampling_dl > 0:
+            raise DfmError(f"KPConvConfig: first_subsampling_dl must be > 0, got {self.first_subsampling_dl}")
+        for name, n in (("neighbor_limits", self.num_levels), ("pool_limits", self.num_levels - 1)):
+            v = getattr(self, name)
+            if v is not None:
+                v = tuple(int(x) for x in v)
+                object.__setattr__(self, name, v)
+                if len(v) != n or min(v, default=1) < 1:
+                    raise DfmError(f"KPConvConfig: {name} must hold {n} positive ints, got {v}")
+        if self.input_features not in ("ones_xyz", "ones"):
+            raise DfmError(f"KPConvConfig: input_features must be 'ones_xyz' or 'ones', got {self.input_features!r}")
+        if self.norm not in ("instance", "none"):
+            raise DfmError(f"KPConvConfig: norm must be 'instance' or 'none', got {self.norm!r}")
+        if self.up_axis not in (0, 1, 2):
+            raise DfmError(f"KPConvConfig: up_axis must be 0, 1 or 2, got {self.up_axis}")
+        if self.first_features < 4 or self.out_dim < 1:
+            raise DfmError("KPConvConfig: first_features must be >= 4 and out_dim >= 1")
+
+    def replace(self, **changes) -> "KPConvConfig":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def in_dim(self) -> int:
+        return 4 if self.input_features == "ones_xyz" else 1
+
+    def level_dl(self, level: int) -> float:
+        """Grid step of ``level``: ``first_subsampling_dl * 2**level``."""
+        return self.first_subsampling_dl * 2**level
+
+    def pyramid_params(self) -> Dict[str, Any]:
+        """The keyword arguments of :func:`dfmjax.features.pyramid.build_pyramid`."""
+        return dict(
+            first_dl=float(self.first_subsampling_dl),
+            num_levels=int(self.num_levels),
+            conv_radius=float(self.conv_radius),
+            neighbor_limits=self.neighbor_limits,
+            pool_limits=self.pool_limits,
+            normalize=bool(self.normalize_area),
+        )
+
+
+# Neighbour limits: 0.8 quantile (KPConv's keep_ratio) of the neighbour counts over
+# the 80 FAUST_r training shapes (tr_reg_000..079, vtx_5k), grid step 0.03, radius 2.5
+# steps, from `calibrate` (benchmarks/bench_kpconv.py re-computes and records them).
+_FAUST_NEIGHBOR_LIMITS = (32, 37, 36, 26, 14)
+_FAUST_POOL_LIMITS = (32, 35, 34, 26)
+
+#: GeomFmaps-size network: 5 levels, F = 128, D = 128, 15 kernel points.
+PAPER = KPConvConfig(
+    first_subsampling_dl=0.03,
+    num_levels=5,
+    neighbor_limits=_FAUST_NEIGHBOR_LIMITS,
+    pool_limits=_FAUST_POOL_LIMITS,
+    first_features=128,
+    out_dim=128,
+)
+
+#: Narrower, shallower network sized for a 2-core CPU (see benchmarks/results/kpconv.json).
+CPU = KPConvConfig(
+    first_subsampling_dl=0.03,
+    num_levels=4,
+    neighbor_limits=_FAUST_NEIGHBOR_LIMITS[:4],
+    pool_limits=_FAUST_POOL_LIMITS[:3],
+    first_features=32,
+    out_dim=64,
+)
+
+
+# --------------------------------------------------------------------------- kernel points
+
+
+@functools.lru_cache(maxsize=None)
+def _kernel_disposition_cached(num_points: int, seed: int, tries: int) -> np.ndarray:
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(seed)
+    m = num_points - 1  # the first point is fixed at the centre
+
+    def energy(flat):
+        x = np.concatenate([np.zeros((1, 3)), flat.reshape(m, 3)])
+        d = x[:, None, :] - x[None, :, :]
+        r2 = np.sum(d * d, axis=-1) + np.eye(num_points)
+        inv = 1.0 / np.sqrt(r2)
+        np.fill_diagonal(inv, 0.0)
+        # pairwise repulsion + a radial spring (KPConv's potentials)
+        e = 0.5 * inv.sum() + 5.0 * np.sum(x * x)
+        g = -np.sum(d * (inv**3)[:, :, None], axis=1) + 10.0 * x
+        return e, g[1:].ravel()
+
+    best, best_e = None, np.inf
+    for _ in range(tries):
+        x0 = rng.uniform(-0.7, 0.7, size=(m, 3))
+        res = minimize(energy, x0.ravel(), jac=True, method="BFGS", options={"maxiter": 2000, "gtol": 1e-8})
+        if res.fun < best_e:
+            best, best_e = res.x.reshape(m, 3), res.fun
+    pts = np.concatenate([np.zeros((1, 3)), best])
+    pts /= np.mean(np.linalg.norm(pts[1:], axis=1))  # mean distance of the outer points = 1
+    pts = np.round(pts, 6)
+    pts.setflags(write=False)
+    return pts
+
+
+def kernel_disposition(num_points: int = 15, seed: int = 42, tries: int = 4) -> np.ndarray:
+    """Deterministic kernel-point disposition, ``(num_points, 3) float64``.
+
+    Point 0 is the centre; the others minimise a pairwise ``1/r`` repulsion plus
+    a radial spring (best of ``tries`` BFGS runs from seeded random starts),
+    then are scaled so that their mean distance to the centre is 1. Rounded to
+    1e-6 so that the result is the same on every machine.
+    """
+    if num_points < 1:
+        raise DfmError(f"num_kernel_points must be >= 1, got {num_points}")
+    if num_points == 1:
+        return np.zeros((1, 3))
+    return _kernel_disposition_cached(int(num_points), int(seed), int(tries))
+
+
+def kernel_points_for_level(cfg: KPConvConfig, level: int) -> np.ndarray:
+    """Kernel points of ``level`` in shape units, ``(K, 3) float32``."""
+    sigma = cfg.kp_extent * cfg.level_dl(level)
+    return (kernel_disposition(cfg.num_kernel_points, cfg.kernel_seed) * cfg.kernel_radius * sigma).astype(
+        np.float32
+    )
+
+
+# --------------------------------------------------------------------------- pure ops
+
+
+def kernel_weights(
+    query_xyz: jax.Array,
+    support_xyz: jax.Array,
+    neighbors: jax.Array,
+    kernel_points: jax.Array,
+    extent: float,
+) -> jax.Array:
+    """Linear kernel-point influences of each neighbour, ``(Q, H, K) float32``.
+
+    Args:
+      query_xyz: ``(Q, 3)`` centres of the neighbourhoods.
+      support_xyz: ``(S, 3)`` points the neighbours index.
+      neighbors: ``(Q, H) int32`` indices into ``support_xyz``; ``S`` is the
+        shadow index (no neighbour: influence 0).
+      kernel_points: ``(K, 3)`` kernel points (relative to the centre).
+      extent: influence extent ``sigma``.
+
+    Returns:
+      ``w[q, h, k] = max(0, 1 - |y_h - x_q - kp_k| / sigma)``, 0 for shadows.
+    """
+    S = support_xyz.shape[0]
+    valid = neighbors < S
+    nbr = jnp.where(valid, neighbors, 0)
+    rel = support_xyz[nbr] - query_xyz[:, None, :]  # (Q, H, 3)
+    diff = rel[:, :, None, :] - kernel_points[None, None, :, :]  # (Q, H, K, 3)
+    sq = jnp.sum(diff * diff, axis=-1)
+    dist = jnp.sqrt(jnp.maximum(sq, 1e-20))  # finite gradient at 0
+    w = jnp.maximum(1.0 - dist / extent, 0.0)
+    return w * valid[:, :, None].astype(w.dtype)
+
+
+def kpconv_apply(weights_qhk: jax.Array, neighbors: jax.Array, features: jax.Array, kernel: jax.Array) -> jax.Array:
+    """KPConv from precomputed influences.
+
+    Args:
+      weights_qhk: ``(Q, H, K)`` from :func:`kernel_weights`.
+      neighbors: ``(Q, H) int32`` indices into ``features`` (``S`` = shadow).
+      features: ``(S, C)`` support features.
+      kernel: ``(K, C, O)`` kernel weights.
+
+    Returns:
+      ``(Q, O)``: ``sum_h sum_k w[q,h,k] features[nbr[q,h]] @ kernel[k]``.
+    """
+    Q, H, K = weights_qhk.shape
+    S, C = features.shape
+    feat = jnp.concatenate([features, jnp.zeros((1, C), features.dtype)], axis=0)
+    nf = feat[jnp.minimum(neighbors, S)]  # (Q, H, C); shadow rows are zero
+    wf = jnp.einsum("qhk,qhc->qkc", weights_qhk, nf)  # (Q, K, C)
+    return wf.reshape(Q, K * C) @ kernel.reshape(K * C, -1)
+
+
+def kpconv(
+    query_xyz: jax.Array,
+    support_xyz: jax.Array,
+    neighbors: jax.Array,
+    features: jax.Array,
+    kernel: jax.Array,
+    kernel_points: jax.Array,
+    extent: float,
+) -> jax.Array:
+    """Rigid KPConv with linear influence and sum aggregation, ``(Q, O)``.
+
+    Shapes as in :func:`kernel_weights` and :func:`kpconv_apply`. Pure, jit- and
+    vmap-able (vmap over shapes with the same padded sizes).
+    """
+    w = kernel_weights(query_xyz, support_xyz, neighbors, kernel_points, extent)
+    return kpconv_apply(w, neighbors, features, kernel)
+
+
+def masked_max_pool(features: jax.Array, pools: jax.Array) -> jax.Array:
+    """Max over each pooling neighbourhood, ``(Q, C)``; rows with no neighbour give 0.
+
+    ``features``: ``(S, C)``; ``pools``: ``(Q, G) int32`` into ``features``,
+    ``S`` = shadow.
+    """
+    S = features.shape[0]
+    valid = pools < S
+    g = features[jnp.where(valid, pools, 0)]  # (Q, G, C)
+    low = jnp.finfo(features.dtype).min
+    m = jnp.max(jnp.where(valid[:, :, None], g, low), axis=1)
+    return jnp.where(jnp.any(valid, axis=1)[:, None], m, 0.0)
+
+
+def nearest_upsample(features: jax.Array, upsamples: jax.Array) -> jax.Array:
+    """Features of the nearest coarse point, ``(P_fine, C)``; shadow (= ``S``) gives 0."""
+    S, C = features.shape
+    feat = jnp.concatenate([features, jnp.zeros((1, C), features.dtype)], axis=0)
+    return feat[jnp.minimum(upsamples, S)]
+
+
+# --------------------------------------------------------------------------- Flax blocks
+
+
+class MaskedNorm(nn.Module):
+    """Per-shape (instance) normalisation over the real points, or a bias only.
+
+    ``x``: ``(P, C)``; ``mask``: ``(P,)`` 1 on real points. Statistics use the
+    real points only, so padding never changes real outputs.
+    """
+
+    kind: str = "instance"
+    eps: float = 1e-5
+
+    @nn.compact
+    def __call__(self, x, mask):
+        C = x.shape[-1]
+        bias = self.param("bias", nn.initializers.zeros, (C,), jnp.float32)
+        if self.kind == "none":
+            return x + bias
+        scale = self.param("scale", nn.initializers.ones, (C,), jnp.float32)
+        m = mask[:, None].astype(x.dtype)
+        n = jnp.maximum(jnp.sum(m), 1.0)
+        mean = jnp.sum(x * m, axis=0) / n
+        var = jnp.sum(jnp.square(x - mean) * m, axis=0) / n
+        return (x - mean) * jax.lax.rsqrt(var + self.eps) * scale + bias
+
+
+class KPConvLayer(nn.Module):
+    """A KPConv with learnt ``(K, C_in, features)`` kernel on precomputed influences."""
+
+    features: int
+    num_kernel_points: int
+
+    @nn.compact
+    def __call__(self, x, weights_qhk, neighbors):
+        C = x.shape[-1]
+        K = self.num_kernel_points
+        init = nn.initializers.variance_scaling(2.0, "fan_in", "truncated_normal", in_axis=(0, 1), out_axis=2)
+        kernel = self.param("kernel", init, (K, C, self.features), jnp.float32)
+        return kpconv_apply(weights_qhk, neighbors, x, kernel)
+
+
+class UnaryBlock(nn.Module):
+    """Point-wise linear layer + norm (+ leaky ReLU): KPConv's ``unary``."""
+
+    features: int
+    cfg: KPConvConfig
+    activation: bool = True
+
+    @nn.compact
+    def __call__(self, x, mask):
+        x = nn.Dense(self.features, use_bias=False, kernel_init=nn.initializers.he_normal())(x)
+        x = MaskedNorm(self.cfg.norm)(x, mask)
+        return nn.leaky_relu(x, self.cfg.leaky_slope) if self.activation else x
+
+
+class SimpleBlock(nn.Module):
+    """KPConv + norm + leaky ReLU: KPConv's ``simple``."""
+
+    features: int
+    cfg: KPConvConfig
+
+    @nn.compact
+    def __call__(self, x, weights_qhk, neighbors, mask_q):
+        x = KPConvLayer(self.features, self.cfg.num_kernel_points)(x, weights_qhk, neighbors)
+        return nn.leaky_relu(MaskedNorm(self.cfg.norm)(x, mask_q), self.cfg.leaky_slope)
+
+
+class ResnetBottleneckBlock(nn.Module):
+    """KPConv's ``resnetb`` (and ``resnetb_strided`` with ``strided=True``).
+
+    unary(features/4) -> KPConv(features/4) -> unary(features, linear), plus a
+    shortcut (max-pooled over the pooling neighbourhood when strided; a linear
+    unary when the widths differ), then leaky ReLU.
+
+    Args (call):
+      x: ``(S, C)`` features of the support level.
+      weights_qhk, neighbors: influences and indices of the convolution (the
+        level's neighbourhoods, or the pooling neighbourhoods when strided).
+      mask_s: ``(S,)`` mask of the support level; mask_q: ``(Q,)`` of the queries.
+    """
+
+    features: int
+    cfg: KPConvConfig
+    strided: bool = False
+
+    @nn.compact
+    def __call__(self, x, weights_qhk, neighbors, mask_s, mask_q):
+        cfg = self.cfg
+        mid = max(self.features // 4, 1)
+        h = UnaryBlock(mid, cfg)(x, mask_s)
+        h = KPConvLayer(mid, cfg.num_kernel_points)(h, weights_qhk, neighbors)
+        h = nn.leaky_relu(MaskedNorm(cfg.norm)(h, mask_q), cfg.leaky_slope)
+        h = UnaryBlock(self.features, cfg, activation=False)(h, mask_q)
+        sc = masked_max_pool(x, neighbors) if self.strided else x
+        if sc.shape[-1] != self.features:
+            sc = UnaryBlock(self.features, cfg, activation=False)(sc, mask_q)
+        return nn.leaky_relu(h + sc, cfg.leaky_slope)
+
+
+def _levels(inputs: Dict[str, jax.Array], L: int):
+    pts = [inputs["xyz"]] + [inputs[f"points_{l}"] for l in range(1, L)]
+    masks = [inputs["mask"]] + [inputs[f"mask_{l}"] for l in range(1, L)]
+    return pts, masks
+
+
+class Backbone(nn.Module):
+    """GeomFmaps' KPConv encoder-decoder on ONE shape's padded pyramid.
+
+    ``__call__(inputs) -> (P, out_dim) float32`` descriptors on the level-0
+    points, zero on padded rows. ``inputs`` is :func:`pad`'s output (as jax or
+    numpy arrays); batch over shapes with ``jax.vmap``. Built from a config,
+    initialised from a key: ``Backbone(cfg).init(key, inputs)``.
+    """
+
+    cfg: KPConvConfig
+
+    @nn.compact
+    def __call__(self, inputs: Dict[str, jax.Array]) -> jax.Array:
+        cfg = self.cfg
+        L = cfg.num_levels
+        if _pyr.num_levels_of(inputs) != L:
+            raise DfmError(f"inputs hold {_pyr.num_levels_of(inputs)} pyramid levels, the config expects {L}")
+        pts, masks = _levels(inputs, L)
+        pts = [jnp.asarray(p, jnp.float32) for p in pts]
+        masks = [jnp.asarray(m, jnp.float32) for m in masks]
+        F = cfg.first_features
+
+        def geom(q, s, nbr, level):
+            kp = jnp.asarray(kernel_points_for_level(cfg, level))
+            return kernel_weights(q, s, nbr, kp, cfg.kp_extent * cfg.level_dl(level))
+
+        x = jnp.ones((pts[0].shape[0], 1), jnp.float32)
+        if cfg.input_features == "ones_xyz":
+            x = jnp.concatenate([x, pts[0]], axis=1)
+        x = x * masks[0][:, None]
+
+        skips = []
+        for l in range(L):
+            nbr = inputs[f"neighbors_{l}"]
+            w = geom(pts[l], pts[l], nbr, l)
+            if l == 0:
+                x = SimpleBlock(F, cfg, name="simple_0")(x, w, nbr, masks[0])
+            else:
+                pool = inputs[f"pools_{l - 1}"]
+                wp = geom(pts[l], pts[l - 1], pool, l - 1)
+                x = ResnetBottleneckBlock(F * 2**l, cfg, strided=True, name=f"strided_{l}")(
+                    x, wp, pool, masks[l - 1], masks[l]
+                )
+            for b in range(cfg.resnet_blocks):
+                x = ResnetBottleneckBlock(F * 2 ** (l + 1), cfg, name=f"resnetb_{l}_{b}")(
+                    x, w, nbr, masks[l], masks[l]
+                )
+            skips.append(x)
+
+        for l in range(L - 2, -1, -1):
+            x = nearest_upsample(x, inputs[f"upsamples_{l}"])
+            x = jnp.concatenate([x, skips[l]], axis=1)
+            last = l == 0
+            x = UnaryBlock(
+                cfg.out_dim if last else F * 2**l,
+                cfg,
+                activation=(cfg.final_activation or not last),
+                name=f"unary_up_{l}",
+            )(x, masks[l])
+        if L == 1:
+            x = UnaryBlock(cfg.out_dim, cfg, activation=cfg.final_activation, name="unary_up_0")(x, masks[0])
+        return x * masks[0][:, None]
+
+
+# --------------------------------------------------------------------------- interface
+
+
+def preprocess(mesh: Mesh, basis: Any = None, cfg: KPConvConfig = PAPER, use_cache: bool = True) -> Dict[str, np.ndarray]:
+    """The KPConv pyramid of one mesh (numpy, unpadded, cached on disk by content).
+
+    ``basis`` is not used (the interface passes it to every backbone). Keys:
+    see :mod:`dfmjax.features.pyramid` (``xyz`` are the level-0 grid
+    sub-sampled points of the unit-area, centred mesh; ``vertex_idx`` their
+    nearest vertices; ``vertex_to_point`` every vertex's nearest point).
+    """
+    return _pyr.cached_pyramid(mesh, use_cache=use_cache, **cfg.pyramid_params())
+
+
+def sizes(inputs: Dict[str, np.ndarray]) -> Dict[str, int]:
+    """Sizes of the paddable axes (``p``, ``p1``.., ``h0``.., ``g0``.., ``n``)."""
+    return _pyr.pyramid_sizes(inputs)
+
+
+def pad(inputs: Dict[str, np.ndarray], sizes: Dict[str, int]) -> Dict[str, np.ndarray]:
+    """Pad to ``sizes``; adds ``mask`` ``(P,)`` and ``mask_l`` ``(P_l,)`` (see :func:`pyramid.pad_pyramid`)."""
+    return _pyr.pad_pyramid(inputs, sizes)
+
+
+def _rotation_about(axis: int, theta: jax.Array) -> jax.Array:
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    i, j = [a for a in range(3) if a != axis]
+    R = jnp.eye(3, dtype=jnp.float32)
+    R = R.at[i, i].set(c).at[j, j].set(c).at[i, j].set(-s).at[j, i].set(s)
+    return R
+
+
+def augment(inputs: Dict[str, jax.Array], key: jax.Array, cfg: KPConvConfig) -> Dict[str, jax.Array]:
+    """Training-time augmentation of one shape's padded inputs (pure, jax).
+
+    Every level's coordinates ``x`` become ``(R x) * s``: ``R`` a uniformly
+    random rotation about ``cfg.up_axis`` (if ``augment_rotation``), ``s`` three
+    independent scale factors in ``[scale_min, scale_max]``; then Gaussian
+    jitter of std ``augment_noise`` on the level-0 points. Neighbour indices
+    are kept (see the module docstring for why that is valid).
+    """
+    k_rot, k_scale, k_noise = jax.random.split(key, 3)
+    theta = jax.random.uniform(k_rot, (), jnp.float32, 0.0, 2.0 * jnp.pi)
+    R = _rotation_about(cfg.up_axis, theta) if cfg.augment_rotation else jnp.eye(3, dtype=jnp.float32)
+    s = jax.random.uniform(k_scale, (3,), jnp.float32, cfg.scale_min, cfg.scale_max)
+    T = R.T * s[None, :]  # x @ T == (R x) * s
+    out = dict(inputs)
+    L = _pyr.num_levels_of(inputs)
+    for k in ["xyz"] + [f"points_{l}" for l in range(1, L)]:
+        out[k] = jnp.asarray(inputs[k], jnp.float32) @ T
+    if cfg.augment_noise > 0:
+        noise = cfg.augment_noise * jax.random.normal(k_noise, out["xyz"].shape, jnp.float32)
+        mask = jnp.asarray(inputs["mask"], jnp.float32)[:, None] if "mask" in inputs else 1.0
+        out["xyz"] = out["xyz"] + noise * mask
+    return out
+
+
+def calibrate(meshes: Sequence[Mesh], cfg: KPConvConfig, keep_ratio: float = 0.8) -> KPConvConfig:
+    """``cfg`` with neighbour and pooling limits calibrated on ``meshes`` (KPConv's rule).
+
+    The limit of each level is the ``keep_ratio`` quantile of the neighbour
+    counts over all points of all meshes (see :func:`pyramid.calibrate_limits`).
+    """
+    nl, pl = _pyr.calibrate_limits(
+        meshes,
+        first_dl=cfg.first_subsampling_dl,
+        num_levels=cfg.num_levels,
+        conv_radius=cfg.conv_radius,
+        keep_ratio=keep_ratio,
+        normalize=cfg.normalize_area,
+    )
+    return cfg.replace(neighbor_limits=nl, pool_limits=pl if cfg.num_levels > 1 else ())
+
+
+def init_params(cfg: KPConvConfig, key: jax.Array, inputs: Dict[str, Any]):
+    """Parameters of ``Backbone(cfg)`` for one shape's padded ``inputs`` (a pytree)."""
+    return Backbone(cfg).init(key, {k: jnp.asarray(v) for k, v in inputs.items()})
+
+
+def count_params(params) -> int:
+    """Total number of scalars in a parameter pytree."""
+    return int(sum(np.prod(np.shape(x)) for x in jax.tree_util.tree_leaves(params)))

@@ -1,0 +1,182 @@
+"""The jit-compiled matcher: load a checkpoint once, match any two shapes.
+
+>>> from dfmjax.inference import Matcher
+>>> matcher = Matcher.from_checkpoint("benchmarks/checkpoints/faust")
+>>> result = matcher.match(load_mesh("a.off"), load_mesh("b.off"))
+>>> result.refined["direct_ab"]        # (n_a,) vertex of b for every vertex of a
+
+Shapes of any vertex count are padded to buckets (multiples of ``quantum``) so
+that a new shape rarely triggers a new compilation. Everything per shape
+(pre-processing, eigenbasis, descriptors) is computed once and reused across
+the pairs it takes part in.
+
+Point-map names follow the map direction: ``direct_ab`` sends every vertex of
+a to a vertex of b (left to left), ``symmetric_ab`` sends it to the mirrored
+vertex of b (left to right), ``self_a`` is a's own reflectional symmetry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Dict, NamedTuple, Optional, Sequence, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dfmjax.batching import basis_size, bucket, bucket_sizes
+from dfmjax.fmaps import SixMaps, six_fmaps
+from dfmjax.mesh import Mesh, total_area
+from dfmjax.model import ModelConfig, shape_descriptors, shape_record
+from dfmjax.pointmaps import p2p_from_fmap
+from dfmjax.spectral import laplacian_basis
+from dfmjax.zoomout import zoomout
+
+__all__ = ["Matcher", "PreparedShape", "MatchResult", "POINT_MAPS"]
+
+# (point map name) -> (C used, source shape of the point map, which shape the C maps from)
+POINT_MAPS = ("direct_ab", "direct_ba", "symmetric_ab", "symmetric_ba", "self_a", "self_b")
+
+
+class PreparedShape(NamedTuple):
+    """One shape ready for the network: padded record, padded full eigenbasis, sizes."""
+
+    name: str
+    n: int
+    record: Dict[str, np.ndarray]
+    evecs: np.ndarray  # (N_pad, K) float32, zero rows on padding
+    evals: np.ndarray  # (K,) float32
+    mask: np.ndarray  # (N_pad,) float32
+
+
+@dataclasses.dataclass(frozen=True)
+class MatchResult:
+    """The six functional maps (k x k, raw) and the point maps, raw and ZoomOut-refined.
+
+    ``fmaps`` fields follow :class:`dfmjax.fmaps.SixMaps` with M = a, N = b.
+    ``raw`` / ``refined``: point-map name (:data:`POINT_MAPS`) -> ``(n_src,) int64``.
+    """
+
+    fmaps: SixMaps
+    raw: Dict[str, np.ndarray]
+    refined: Dict[str, np.ndarray]
+
+
+def _p2p_spec(name: str):
+    """(C field, evecs of C's source, evecs of C's target): p2p_xy comes from C_yx (SPEC.md)."""
+    return {
+        "direct_ab": ("direct_nm", "b", "a"),
+        "direct_ba": ("direct_mn", "a", "b"),
+        "symmetric_ab": ("symmetric_nm", "b", "a"),
+        "symmetric_ba": ("symmetric_mn", "a", "b"),
+        "self_a": ("self_m", "a", "a"),
+        "self_b": ("self_n", "b", "b"),
+    }[name]
+
+
+class Matcher:
+    """A trained dual Siamese network ready to match shapes.
+
+    Args:
+      model: the network's :class:`~dfmjax.model.ModelConfig`.
+      params: its parameters.
+      k_refine: ZoomOut's final basis size (paper: 100); 0 disables refinement.
+      zoomout_step: ZoomOut's basis increment (paper: 1).
+      quantum: vertex/point counts are padded up to multiples of this.
+    """
+
+    def __init__(self, model: ModelConfig, params, k_refine: int = 100, zoomout_step: int = 1, quantum: int = 512,
+                 use_cache: bool = True):
+        self.model = model
+        self.params = params
+        self.k_refine = int(k_refine)
+        self.zoomout_step = int(zoomout_step)
+        self.quantum = int(quantum)
+        self.use_cache = use_cache
+        self._mod = model.backbone_module()
+        self._bcfg = model.backbone_config()
+        self._k_basis = basis_size(model, self.k_refine)
+        self._desc = jax.jit(functools.partial(shape_descriptors, cfg=model))
+        self._pair_jit = {}
+
+    @classmethod
+    def from_checkpoint(cls, path: str, **kw) -> "Matcher":
+        """Load the latest (or the given ``checkpoints/<step>``) checkpoint of a training workdir."""
+        from dfmjax.train import load_params
+
+        cfg, params, _ = load_params(path)
+        return cls(cfg.model, params, **kw)
+
+    # ---- per shape ------------------------------------------------------------------------
+    def prepare(self, mesh: Mesh) -> PreparedShape:
+        """Pre-process one shape (cached by content) and pad it to its bucket."""
+        scaled = mesh.replace(vertices=mesh.vertices / np.sqrt(total_area(mesh)))
+        basis = laplacian_basis(scaled, self._k_basis, use_cache=self.use_cache)
+        inputs = self._mod.preprocess(mesh, basis, self._bcfg)
+        sizes = bucket_sizes([self._mod.sizes(inputs)], self.quantum)
+        record = shape_record(self._mod.pad(inputs, sizes), basis.evecs, basis.evals, self.model.k)
+        n_pad = bucket(mesh.n_vertices, self.quantum)
+        evecs = np.zeros((n_pad, self._k_basis), np.float32)
+        evecs[: mesh.n_vertices] = basis.evecs
+        mask = np.zeros(n_pad, np.float32)
+        mask[: mesh.n_vertices] = 1
+        return PreparedShape(mesh.name, mesh.n_vertices, record, evecs, basis.evals.astype(np.float32), mask)
+
+    def descriptors(self, shape: PreparedShape):
+        """Spectral descriptors ``(F̂1, F̂2)``, each ``(k, D)``, of a prepared shape."""
+        rec = jax.tree_util.tree_map(jnp.asarray, shape.record)
+        return self._desc(self.params, record=rec)
+
+    # ---- per pair ---------------------------------------------------------------------------
+    def _pair_fn(self, which: Tuple[str, ...], refine: bool):
+        key = (which, refine)
+        if key not in self._pair_jit:
+            k, lam, k_end, step = self.model.k, self.model.lam, self.k_refine, self.zoomout_step
+
+            def fn(desc_a, desc_b, evals_a, evals_b, evecs_a, evecs_b, mask_a, mask_b):
+                maps = six_fmaps(desc_a[0], desc_a[1], desc_b[0], desc_b[1], evals_a[:k], evals_b[:k], lam)
+                ev = {"a": (evecs_a, mask_a), "b": (evecs_b, mask_b)}
+                raw, refined = {}, {}
+                for name in which:
+                    field, src, tgt = _p2p_spec(name)
+                    C = getattr(maps, field)
+                    (e_src, m_src), (e_tgt, m_tgt) = ev[src], ev[tgt]
+                    # p2p from C_src->tgt sends tgt vertices to src vertices.
+                    raw[name] = p2p_from_fmap(C, e_src, e_tgt, mask_a=m_src)
+                    if refine:
+                        _, refined[name] = zoomout(C, e_src, e_tgt, k_end=k_end, step=step, mask_a=m_src, mask_b=m_tgt)
+                return maps, raw, refined
+
+            self._pair_jit[key] = jax.jit(fn)
+        return self._pair_jit[key]
+
+    def match_prepared(self, a: PreparedShape, b: PreparedShape, which: Sequence[str] = POINT_MAPS,
+                       refine: bool = True, desc_a=None, desc_b=None) -> MatchResult:
+        """Match two prepared shapes (descriptors may be passed in to reuse them)."""
+        which = tuple(which)
+        for w in which:
+            _p2p_spec(w)
+        desc_a = self.descriptors(a) if desc_a is None else desc_a
+        desc_b = self.descriptors(b) if desc_b is None else desc_b
+        refine = refine and self.k_refine > self.model.k
+        maps, raw, refined = self._pair_fn(which, refine)(
+            desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask
+        )
+        n_of = {"a": a.n, "b": b.n}
+
+        def cut(d):
+            return {name: np.asarray(v)[: n_of[_p2p_spec(name)[2]]].astype(np.int64) for name, v in d.items()}
+
+        maps = SixMaps(*(np.asarray(m) for m in maps))
+        return MatchResult(maps, cut(raw), cut(refined))
+
+    def match(self, mesh_a: Mesh, mesh_b: Mesh, which: Sequence[str] = POINT_MAPS, refine: bool = True) -> MatchResult:
+        """Match two meshes: six functional maps and the point maps (raw and refined)."""
+        return self.match_prepared(self.prepare(mesh_a), self.prepare(mesh_b), which, refine)
+
+    def symmetry(self, mesh: Mesh, refine: bool = True) -> Tuple[np.ndarray, np.ndarray]:
+        """A shape's reflectional self-symmetry ``(raw, refined)`` point maps, ``(n,)`` each."""
+        p = self.prepare(mesh)
+        r = self.match_prepared(p, p, which=("self_a",), refine=refine)
+        return r.raw["self_a"], r.refined.get("self_a")

@@ -1,0 +1,945 @@
+"""SHREC'10-style perturbations of a mesh, carrying its ground-truth landmarks.
+
+Every perturbation is a pure function of
+
+* ``mesh``: a :class:`dfmjax.mesh.Mesh` (any scale; it is validated first),
+* ``landmarks``: a mapping of names to ``(L,)`` integer arrays of 0-based vertex
+  indices (e.g. ``{"direct": vts, "sym": sym_vts}``; each key may have its own L),
+* ``seed``: a NumPy seed: an ``int``, a sequence of ints or a
+  ``numpy.random.SeedSequence`` (a JAX key can be passed as
+  ``np.asarray(jax.random.key_data(key))``). The perturbations are
+  non-differentiated pre-processing, so they draw from a NumPy ``Generator``;
+  the same (mesh, level, seed, parameters) always gives the same output, and the
+  random draws do not depend on the level, so levels of one seed are nested
+  (larger noise on the same noise field, larger holes around the same centres),
+* ``level``: the strength, an int in 1..5,
+
+and returns an immutable :class:`Perturbed` record: the new mesh (in the input's
+scale and position), the carried landmarks (same keys), per-key ``kept`` masks,
+a point map from the new mesh to the input, and a measured ``distortion``.
+
+Landmarks whose vertex is removed (holes, micro-holes, the discs cut for a
+topological shortcut, a piece cut off by a hole) are DROPPED, never guessed:
+``kept[key]`` is an ``(L,) bool`` mask over the input rows and
+``landmarks[key] == (carried landmarks of the kept rows)``, so row ``i`` of two
+landmark files stays paired by selecting the same rows on the other shape
+(``Perturbed.full_landmarks`` gives ``(L,)`` arrays with ``-1`` for dropped rows).
+
+All parameters are expressed on the unit-area scale of the input (the mesh is
+centred and scaled to total area 1 internally, then mapped back), so the same
+level means the same strength on a FAUST human (area ~0.55) and on a TOSCA horse
+(area ~7e4). ``distortion`` is measured on that scale: the root-mean-square
+two-sided distance between the input and output surfaces (area-weighted over
+vertices and face centroids of each surface, to the nearest point of the other
+surface), in units of ``sqrt(input area)``. It is extrinsic: a topological
+shortcut changes geodesics a lot but the surface only a little.
+
+Every output passes :func:`dfmjax.mesh.validate_mesh` (no degenerate faces, no
+non-manifold edges, no isolated vertices); a perturbation that cannot produce a
+valid mesh raises :class:`dfmjax.errors.DfmError` with the reason, so a caller
+can reject that (shape, kind, level, seed) and move on. Hole-cutting also removes
+"bow-tie" vertices (two hole rims touching at a vertex), so every hole rim is a
+simple loop, and keeps as many connected components as the input had (the
+largest ones): a part cut off by a hole is dropped with its landmarks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+from scipy.spatial import cKDTree
+
+from dfmjax.errors import DfmError
+from dfmjax.mesh import Mesh, MeshError, connected_components, face_areas, validate_mesh
+
+__all__ = [
+    "KINDS",
+    "LEVELS",
+    "Perturbed",
+    "perturb",
+    "add_noise",
+    "add_shot_noise",
+    "cut_holes",
+    "cut_micro_holes",
+    "scale_locally",
+    "resample",
+    "add_shortcut",
+    "boundary_edges",
+    "boundary_loops",
+    "euler_characteristic",
+    "closest_points",
+    "surface_deviation",
+]
+
+SeedLike = Union[int, Sequence[int], np.random.SeedSequence]
+
+KINDS: Tuple[str, ...] = ("noise", "shot_noise", "holes", "micro_holes", "local_scale", "sampling", "topology")
+LEVELS: Tuple[int, ...] = (1, 2, 3, 4, 5)
+
+# Strength tables, indexed by level - 1 (unit-area scale; "edge" = mean edge length).
+NOISE_SIGMA = (0.1, 0.2, 0.3, 0.45, 0.6)  # isotropic Gaussian sigma, x edge
+SHOT_FRACTION = (0.002, 0.004, 0.007, 0.011, 0.016)  # fraction of vertices spiked
+SHOT_AMPLITUDE = (3.0, 4.0, 5.0, 6.5, 8.0)  # spike height along the normal, x edge
+HOLE_RADIUS = (0.03, 0.045, 0.06, 0.08, 0.10)  # geodesic radius of each hole
+MICRO_FRACTION = (0.004, 0.008, 0.012, 0.018, 0.025)  # fraction of vertices removed as micro-holes
+LOCAL_SCALE = (1.15, 1.3, 1.5, 1.75, 2.0)  # scale factor at the centre of the region
+SAMPLING_REMOVED = (0.1, 0.2, 0.3, 0.4, 0.5)  # fraction of vertices removed by edge collapses
+SHORTCUT_RADIUS = (0.015, 0.025, 0.035, 0.045, 0.055)  # geodesic radius of the two glued discs
+
+
+# --------------------------------------------------------------------------- record
+
+
+def _frozen(a: np.ndarray, dtype) -> np.ndarray:
+    a = np.array(a, dtype=dtype, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Perturbed:
+    """The result of one perturbation (immutable).
+
+    Attributes:
+      mesh: the perturbed mesh, in the input's scale and position.
+      landmarks: ``{key: (K_key,) int64}`` carried landmarks of the kept rows,
+        0-based indices into ``mesh``'s vertices.
+      kept: ``{key: (L_key,) bool}`` which input rows survived (``K_key = kept.sum()``).
+      distortion: RMS two-sided surface distance to the input, in units of
+        ``sqrt(input area)`` (see the module docstring).
+      p2p_to_input: ``(n_new,) int64`` point map from the perturbed mesh to the
+        input mesh: for each new vertex the input vertex it came from (noise,
+        holes, shortcut) or the input vertex nearest to it on the input surface
+        (sampling).
+      kind, level: what was done.
+      params: the drawn/used parameters (centres, radii, sigma, ...), for logs.
+    """
+
+    mesh: Mesh
+    landmarks: Mapping[str, np.ndarray]
+    kept: Mapping[str, np.ndarray]
+    distortion: float
+    p2p_to_input: np.ndarray
+    kind: str
+    level: int
+    params: Mapping[str, object]
+
+    def __post_init__(self):
+        object.__setattr__(
+            self, "landmarks", types.MappingProxyType({k: _frozen(v, np.int64) for k, v in self.landmarks.items()})
+        )
+        object.__setattr__(self, "kept", types.MappingProxyType({k: _frozen(v, bool) for k, v in self.kept.items()}))
+        object.__setattr__(self, "p2p_to_input", _frozen(self.p2p_to_input, np.int64))
+        object.__setattr__(self, "params", types.MappingProxyType(dict(self.params)))
+        object.__setattr__(self, "distortion", float(self.distortion))
+
+    def full_landmarks(self, key: str, fill: int = -1) -> np.ndarray:
+        """``(L,) int64``: carried landmark of every input row, ``fill`` where dropped."""
+        out = np.full(self.kept[key].shape, fill, dtype=np.int64)
+        out[self.kept[key]] = self.landmarks[key]
+        return out
+
+    def __repr__(self) -> str:
+        kept = {k: f"{int(v.sum())}/{v.size}" for k, v in self.kept.items()}
+        return (
+            f"Perturbed(kind={self.kind!r}, level={self.level}, mesh={self.mesh!r}, "
+            f"kept={kept}, distortion={self.distortion:.4g})"
+        )
+
+
+# --------------------------------------------------------------------------- mesh helpers
+
+
+def _undirected_edges(faces: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Unique undirected edges ``(E, 2)`` (sorted pairs) and how many faces use each."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    return uniq, counts
+
+
+def boundary_edges(mesh: Mesh) -> np.ndarray:
+    """Edges used by exactly one face, ``(b, 2) int64``, oriented as in that face.
+
+    Hole rims are boundary edges; a closed mesh has none. Useful for plotting
+    hole boundaries (``mesh.vertices[boundary_edges(mesh)]`` is ``(b, 2, 3)``).
+    """
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    if len(f) == 0:
+        return np.zeros((0, 2), np.int64)
+    half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = np.sort(half, axis=1)
+    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return half[counts[inv.ravel()] == 1]
+
+
+def boundary_loops(mesh: Mesh) -> List[np.ndarray]:
+    """Boundary loops, each an ``(l,) int64`` vertex cycle following the faces' orientation.
+
+    Raises:
+      DfmError: if a vertex starts two boundary edges (a bow-tie) or the mesh is
+        not consistently oriented along its boundary.
+    """
+    be = boundary_edges(mesh)
+    if len(be) == 0:
+        return []
+    nxt: Dict[int, int] = {}
+    for u, v in be.tolist():
+        if u in nxt:
+            raise DfmError(f"{mesh.name}: vertex {u} starts two boundary edges (non-manifold vertex)")
+        nxt[u] = v
+    loops = []
+    seen = set()
+    for start in nxt:
+        if start in seen:
+            continue
+        loop = [start]
+        seen.add(start)
+        cur = nxt[start]
+        while cur != start:
+            if cur in seen or cur not in nxt:
+                raise DfmError(f"{mesh.name}: boundary is not a set of simple consistently oriented loops")
+            loop.append(cur)
+            seen.add(cur)
+            cur = nxt[cur]
+        loops.append(np.asarray(loop, dtype=np.int64))
+    return loops
+
+
+def euler_characteristic(mesh: Mesh) -> int:
+    """V - E + F (2 for a sphere; each handle subtracts 2, each hole 1)."""
+    edges, _ = _undirected_edges(np.asarray(mesh.faces))
+    return int(mesh.n_vertices - len(edges) + mesh.n_faces)
+
+
+def _edge_graph(v: np.ndarray, f: np.ndarray) -> sp.csr_matrix:
+    e, _ = _undirected_edges(f)
+    w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+    g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(v), len(v)))
+    return (g + g.T).tocsr()
+
+
+def _adjacency(n: int, f: np.ndarray) -> sp.csr_matrix:
+    e, _ = _undirected_edges(f)
+    a = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    return (a + a.T).tocsr()
+
+
+def _mean_edge(v: np.ndarray, f: np.ndarray) -> float:
+    e, _ = _undirected_edges(f)
+    return float(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).mean())
+
+
+def _normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals, flipped to point outwards on a closed mesh."""
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    vn = np.zeros_like(v)
+    for j in range(3):
+        np.add.at(vn, f[:, j], fn)
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-30)
+    volume = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6.0
+    return -vn if volume < 0 else vn
+
+
+def _vertex_face_table(n: int, f: np.ndarray) -> np.ndarray:
+    """``(n, max_valence)`` face ids around each vertex, padded with -1."""
+    vid = f.ravel()
+    fid = np.repeat(np.arange(len(f)), 3)
+    order = np.argsort(vid, kind="stable")
+    vid, fid = vid[order], fid[order]
+    counts = np.bincount(vid, minlength=n)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    slot = np.arange(len(vid)) - start[vid]
+    table = np.full((n, max(int(counts.max()), 1)), -1, dtype=np.int64)
+    table[vid, slot] = fid
+    return table
+
+
+def _closest_on_triangles(p, a, b, c):
+    """Closest point to ``p`` on triangles ``(a, b, c)``, all ``(k, 3)`` (Voronoi regions)."""
+
+    def dot(x, y):
+        return np.einsum("ij,ij->i", x, y)
+
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = dot(ab, ap), dot(ac, ap)
+    bp = p - b
+    d3, d4 = dot(ab, bp), dot(ac, bp)
+    cp = p - c
+    d5, d6 = dot(ab, cp), dot(ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v_in = np.where(denom != 0, vb / denom, 0.0)
+        w_in = np.where(denom != 0, vc / denom, 0.0)
+        out = a + ab * v_in[:, None] + ac * w_in[:, None]
+        done = np.zeros(len(p), dtype=bool)
+
+        def put(mask, value):
+            nonlocal done
+            m = mask & ~done
+            out[m] = value[m]
+            done |= m
+
+        put((d1 <= 0) & (d2 <= 0), a)
+        put((d3 >= 0) & (d4 <= d3), b)
+        t = d1 / (d1 - d3)
+        put((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * t[:, None])
+        put((d6 >= 0) & (d5 <= d6), c)
+        t = d2 / (d2 - d6)
+        put((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * t[:, None])
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        put((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b + (c - b) * t[:, None])
+    return out
+
+
+def _closest(v, f, q, k_vertices: int = 8, chunk: int = 2048):
+    """Nearest surface points of ``(v, f)`` to queries ``q``: (dist (Q,), point (Q,3), face (Q,)).
+
+    Candidate triangles are those around the ``k_vertices`` nearest vertices,
+    which finds the true nearest triangle for points near the surface.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    table = _vertex_face_table(len(v), f)
+    tree = cKDTree(v)
+    k = min(k_vertices, len(v))
+    dist = np.empty(len(q))
+    point = np.empty((len(q), 3))
+    face = np.empty(len(q), dtype=np.int64)
+    for s in range(0, len(q), chunk):
+        qq = q[s : s + chunk]
+        _, nn = tree.query(qq, k=k)
+        nn = nn.reshape(len(qq), -1)
+        cand = table[nn].reshape(len(qq), -1)
+        cand = np.sort(cand, axis=1)  # duplicates are harmless; -1 pads go first
+        valid = cand >= 0
+        rows, cols = np.nonzero(valid)
+        fid = cand[rows, cols]
+        tri = f[fid]
+        cp = _closest_on_triangles(qq[rows], v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]])
+        d = np.linalg.norm(cp - qq[rows], axis=1)
+        full = np.full(cand.shape, np.inf)
+        full[rows, cols] = d
+        best = np.argmin(full, axis=1)
+        dist[s : s + chunk] = full[np.arange(len(qq)), best]
+        sel = np.full(cand.shape, -1, dtype=np.int64)
+        sel[rows, cols] = np.arange(len(rows))
+        pick = sel[np.arange(len(qq)), best]
+        point[s : s + chunk] = cp[pick]
+        face[s : s + chunk] = fid[pick]
+    return dist, point, face
+
+
+def closest_points(mesh: Mesh, points: np.ndarray):
+    """Nearest points on ``mesh``'s surface to ``points`` ``(Q, 3)``.
+
+    Returns:
+      ``(dist (Q,) float64, nearest (Q, 3) float64, face (Q,) int64)``.
+    """
+    return _closest(mesh.vertices, mesh.faces, points)
+
+
+def _nearest_corner(v, f, points, face):
+    """For points lying on faces ``face``, the nearest of the face's three vertices."""
+    tri = f[face]
+    d = np.linalg.norm(v[tri] - points[:, None, :], axis=2)
+    return tri[np.arange(len(face)), np.argmin(d, axis=1)]
+
+
+def _samples(v, f):
+    """Area-weighted sample points of a surface: vertices and face centroids, weights sum to 1."""
+    fa = face_areas(v, f)
+    va = np.bincount(f.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=len(v))
+    pts = np.concatenate([v, v[f].mean(axis=1)])
+    w = np.concatenate([va, fa])
+    return pts, w / w.sum()
+
+
+def _deviation(va, fa, vb, fb) -> float:
+    pa, wa = _samples(va, fa)
+    pb, wb = _samples(vb, fb)
+    dab, _, _ = _closest(vb, fb, pa)
+    dba, _, _ = _closest(va, fa, pb)
+    return float(np.sqrt(0.5 * (np.sum(wa * dab**2) + np.sum(wb * dba**2))))
+
+
+def surface_deviation(a: Mesh, b: Mesh) -> float:
+    """RMS two-sided surface distance between meshes ``a`` and ``b`` (in their units).
+
+    ``sqrt((E_a[d(x, b)^2] + E_b[d(y, a)^2]) / 2)``, expectations area-weighted
+    over each mesh's vertices and face centroids.
+    """
+    return _deviation(a.vertices, a.faces, b.vertices, b.faces)
+
+
+# --------------------------------------------------------------------------- face removal
+
+
+def _remove_faces(v, f, drop, n_components: int):
+    """Drop faces, then bow-tie vertices and cut-off pieces; compact.
+
+    Returns (v_new, f_new, old_index (n_new,)).
+    """
+    n = len(v)
+    f = f[~drop]
+    for _ in range(1000):
+        if len(f) == 0:
+            raise DfmError("removing the faces left an empty mesh")
+        be = boundary_edges(Mesh(v, f))
+        deg = np.bincount(be.ravel(), minlength=n)
+        bow = deg > 2
+        if not bow.any():
+            break
+        f = f[~bow[f].any(axis=1)]
+    else:  # pragma: no cover - removal is finite
+        raise DfmError("could not remove non-manifold vertices")
+    # Keep the largest n_components components (by face count).
+    rows = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    cols = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    g = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    _, lab = csgraph.connected_components(g, directed=False)
+    flab = lab[f[:, 0]]
+    ids, sizes = np.unique(flab, return_counts=True)
+    keep_ids = ids[np.argsort(-sizes, kind="stable")[:n_components]]
+    f = f[np.isin(flab, keep_ids)]
+    used = np.zeros(n, dtype=bool)
+    used[f.ravel()] = True
+    old = np.flatnonzero(used)
+    new_of_old = np.full(n, -1, dtype=np.int64)
+    new_of_old[old] = np.arange(len(old))
+    return v[old], new_of_old[f], old
+
+
+# --------------------------------------------------------------------------- plumbing
+
+
+def _check_inputs(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int) -> Dict[str, np.ndarray]:
+    if not isinstance(mesh, Mesh):
+        raise DfmError(f"expected a dfmjax.mesh.Mesh, got {type(mesh).__name__}")
+    validate_mesh(mesh)
+    if isinstance(level, bool) or not isinstance(level, (int, np.integer)) or int(level) not in LEVELS:
+        raise DfmError(f"perturbation level must be an integer in 1..5, got {level!r}")
+    out = {}
+    for key, lm in landmarks.items():
+        a = np.asarray(lm)
+        if a.ndim != 1 or not np.issubdtype(a.dtype, np.integer):
+            raise DfmError(f"{mesh.name}: landmarks {key!r} must be a 1-D integer array, got {a.dtype} {a.shape}")
+        if a.size and (a.min() < 0 or a.max() >= mesh.n_vertices):
+            raise DfmError(
+                f"{mesh.name}: landmarks {key!r} index vertices {int(a.min())}..{int(a.max())}, "
+                f"outside 0..{mesh.n_vertices - 1} (0-based indices expected)"
+            )
+        out[key] = a.astype(np.int64)
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class _Frame:
+    """Unit-area frame of the input: unit = (x - centre) / scale."""
+
+    centre: np.ndarray
+    scale: float
+
+    @staticmethod
+    def of(mesh: Mesh) -> "_Frame":
+        fa = face_areas(mesh.vertices, mesh.faces)
+        va = np.bincount(mesh.faces.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=mesh.n_vertices)
+        centre = (va[:, None] * mesh.vertices).sum(0) / va.sum()
+        return _Frame(centre, float(np.sqrt(fa.sum())))
+
+    def to_unit(self, v):
+        return (v - self.centre) / self.scale
+
+    def from_unit(self, v):
+        return v * self.scale + self.centre
+
+
+def _finish(kind, level, mesh, frame, v_unit, f_unit, v_new, f_new, p2p, landmarks, carried, params) -> Perturbed:
+    """Validate, carry landmarks, measure distortion and build the record.
+
+    ``carried``: None when every new vertex is an input vertex (``p2p`` is then
+    injective and defines the carrying), else ``{key: (L,) new indices}``.
+    """
+    name = f"{mesh.name}~{kind}{level}"
+    out = Mesh(frame.from_unit(v_new), f_new, name)
+    try:
+        validate_mesh(out)
+    except MeshError as e:
+        raise DfmError(f"{kind} level {level} on {mesh.name}: produced an invalid mesh ({e})") from None
+    lms, kept = {}, {}
+    if carried is None:
+        new_of_old = np.full(mesh.n_vertices, -1, dtype=np.int64)
+        new_of_old[p2p] = np.arange(len(p2p))
+        for key, lm in landmarks.items():
+            idx = new_of_old[lm]
+            kept[key] = idx >= 0
+            lms[key] = idx[kept[key]]
+    else:
+        for key, lm in landmarks.items():
+            kept[key] = np.ones(lm.shape, dtype=bool)
+            lms[key] = carried[key]
+    distortion = _deviation(v_unit, f_unit, v_new, f_new)
+    return Perturbed(out, lms, kept, distortion, p2p, kind, int(level), params)
+
+
+def _rng(seed: SeedLike) -> np.random.Generator:
+    if isinstance(seed, np.random.Generator):
+        raise DfmError("pass a seed (int, sequence of ints or SeedSequence), not a Generator: outputs must be reproducible")
+    try:
+        return np.random.default_rng(seed)
+    except (TypeError, ValueError) as e:
+        raise DfmError(f"invalid perturbation seed {seed!r}: {e}") from None
+
+
+def _prepare(mesh, landmarks, level, seed):
+    lms = _check_inputs(mesh, landmarks, level)
+    frame = _Frame.of(mesh)
+    v = frame.to_unit(mesh.vertices)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    return lms, frame, v, f, _rng(seed)
+
+
+# --------------------------------------------------------------------------- perturbations
+
+
+def add_noise(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
+              sigma: Optional[float] = None) -> Perturbed:
+    """Isotropic Gaussian noise on every vertex coordinate.
+
+    ``sigma = NOISE_SIGMA[level - 1]`` mean edge lengths (unit-area scale) unless
+    given. Vertices and faces keep their indices, so landmarks are unchanged.
+    """
+    lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
+    z = rng.standard_normal(v.shape)
+    s = (NOISE_SIGMA[level - 1] if sigma is None else float(sigma)) * _mean_edge(v, f)
+    vn = v + s * z
+    p2p = np.arange(len(v))
+    return _finish("noise", level, mesh, frame, v, f, vn, f, p2p, lms, None, {"sigma_unit": s})
+
+
+def add_shot_noise(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
+                   fraction: Optional[float] = None, amplitude: Optional[float] = None) -> Perturbed:
+    """A few large spikes: random vertices pushed outwards along their normals.
+
+    ``round(fraction * n)`` vertices (at least 1; ``SHOT_FRACTION``), each moved
+    by ``amplitude * U(0.5, 1.5)`` mean edge lengths (``SHOT_AMPLITUDE``).
+    Landmarks are unchanged.
+    """
+    lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
+    n = len(v)
+    order = rng.permutation(n)
+    jitter = rng.uniform(0.5, 1.5, n)
+    frac = SHOT_FRACTION[level - 1] if fraction is None else float(fraction)
+    amp = (SHOT_AMPLITUDE[level - 1] if amplitude is None else float(amplitude)) * _mean_edge(v, f)
+    k = int(np.clip(round(frac * n), 1, n))
+    idx = order[:k]
+    vn = v.copy()
+    vn[idx] += (amp * jitter[:k])[:, None] * _normals(v, f)[idx]
+    p2p = np.arange(n)
+    return _finish("shot_noise", level, mesh, frame, v, f, vn, f, p2p, lms, None,
+                   {"spikes": idx, "amplitude_unit": amp})
+
+
+def _spread_centres(v, rng, count, min_dist):
+    """Up to ``count`` random vertices, pairwise farther apart than ``min_dist`` (level-independent)."""
+    chosen = []
+    for i in rng.permutation(len(v)):
+        if all(np.linalg.norm(v[i] - v[j]) > min_dist for j in chosen):
+            chosen.append(int(i))
+            if len(chosen) == count:
+                break
+    return np.asarray(chosen, dtype=np.int64)
+
+
+def cut_holes(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
+              n_holes: int = 3, radius: Optional[float] = None) -> Perturbed:
+    """Remove every vertex within geodesic (edge-graph) distance ``radius`` of a few centres.
+
+    ``n_holes`` centres are drawn pairwise more than ``2.5 * HOLE_RADIUS[-1]``
+    apart (the same centres at every level); ``radius = HOLE_RADIUS[level - 1]``
+    on the unit-area scale. The faces around removed vertices go; landmarks on
+    removed vertices are dropped.
+    """
+    lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
+    centres = _spread_centres(v, rng, int(n_holes), 2.5 * HOLE_RADIUS[-1])
+    r = HOLE_RADIUS[level - 1] if radius is None else float(radius)
+    d = csgraph.dijkstra(_edge_graph(v, f), indices=centres, limit=r, min_only=True)
+    gone = d < r
+    vn, fn, old = _remove_faces(v, f, gone[f].any(axis=1), connected_components(mesh))
+    return _finish("holes", level, mesh, frame, v, f, vn, fn, old, lms, None,
+                   {"centres": centres, "radius_unit": r})
+
+
+def cut_micro_holes(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
+                    fraction: Optional[float] = None) -> Perturbed:
+    """Many one-vertex holes: ``round(fraction * n)`` vertices removed with their faces.
+
+    Removed vertices are at least 3 edges apart (no two holes share a rim
+    vertex), drawn greedily in a seeded random order (the first ones at every
+    level). ``fraction = MICRO_FRACTION[level - 1]``; fewer holes are cut if the
+    mesh has no room for more (``params["count"]`` says how many).
+    """
+    lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
+    n = len(v)
+    a = _adjacency(n, f)
+    ring2 = ((a + a @ a) > 0).tocsr()
+    frac = MICRO_FRACTION[level - 1] if fraction is None else float(fraction)
+    want = int(np.clip(round(frac * n), 1, n))
+    locked = np.zeros(n, dtype=bool)
+    chosen = []
+    for i in rng.permutation(n):
+        if locked[i]:
+            continue
+        chosen.append(int(i))
+        locked[i] = True
+        locked[ring2.indices[ring2.indptr[i] : ring2.indptr[i + 1]]] = True
+        if len(chosen) == want:
+            break
+    gone = np.zeros(n, dtype=bool)
+    gone[chosen] = True
+    vn, fn, old = _remove_faces(v, f, gone[f].any(axis=1), connected_components(mesh))
+    return _finish("micro_holes", level, mesh, frame, v, f, vn, fn, old, lms, None,
+                   {"removed": np.asarray(chosen), "count": len(chosen)})
+
+
+def scale_locally(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
+                  radius: float = 0.15, factor: Optional[float] = None) -> Perturbed:
+    """Smoothly scale a geodesic ball around a random vertex (a limb made thicker).
+
+    Vertices within geodesic distance ``radius`` (unit-area scale) of the centre
+    move to ``c + (x - c) * (1 + (factor - 1) * w)``, with ``w = (1 - (d/r)^2)^2``
+    and ``c`` the ``w``-weighted centroid of the region; ``factor =
+    LOCAL_SCALE[level - 1]``. Connectivity and landmarks are unchanged.
+    """
+    lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
+    centre = int(rng.integers(len(v)))
+    d = csgraph.dijkstra(_edge_graph(v, f), indices=centre, limit=radius)
+    w = np.where(d < radius, (1.0 - (np.minimum(d, radius) / radius) ** 2) ** 2, 0.0)
+    c = (w[:, None] * v).sum(0) / w.sum()
+    s = LOCAL_SCALE[level - 1] if factor is None else float(factor)
+    vn = c + (v - c) * (1.0 + (s - 1.0) * w)[:, None]
+    return _finish("local_scale", level, mesh, frame, v, f, vn, f, np.arange(len(v)), lms, None,
+                   {"centre": centre, "radius_unit": radius, "factor": s})
+
+
+# ---- re-sampling: random edge collapses, Delaunay flips, tangential relaxation
+
+
+class _Editable:
+    """A small mutable triangle mesh for local edits (collapses and flips)."""
+
+    def __init__(self, v, f):
+        self.v = v.copy()
+        self.f = f.tolist()
+        self.alive = [True] * len(self.f)
+        self.vf = [set() for _ in range(len(v))]
+        for i, tri in enumerate(self.f):
+            for x in tri:
+                self.vf[x].add(i)
+
+    def nbrs(self, x):
+        s = set()
+        for fid in self.vf[x]:
+            s.update(self.f[fid])
+        s.discard(x)
+        return s
+
+    def _normals_ok(self, fids, pos_of, min_cos=0.2):
+        tri = np.array([self.f[i] for i in fids])
+        old = self.v[tri]
+        new = old.copy()
+        for x, p in pos_of.items():
+            new[tri == x] = p
+        n_old = np.cross(old[:, 1] - old[:, 0], old[:, 2] - old[:, 0])
+        n_new = np.cross(new[:, 1] - new[:, 0], new[:, 2] - new[:, 0])
+        lo, ln = np.linalg.norm(n_old, axis=1), np.linalg.norm(n_new, axis=1)
+        return bool(np.all((n_old * n_new).sum(1) > min_cos * lo * ln) and np.all(ln > 1e-3 * lo))
+
+    def collapse(self, u, w, max_valence=12):
+        fu, fw = self.vf[u], self.vf[w]
+        shared = fu & fw
+        if len(shared) != 2:
+            return False
+        nu, nw = self.nbrs(u), self.nbrs(w)
+        if len(nu) != len(fu) or len(nw) != len(fw):  # boundary vertex
+            return False
+        opp = set()
+        for fid in shared:
+            opp.update(self.f[fid])
+        opp -= {u, w}
+        if (nu & nw) != opp or any(len(self.vf[o]) <= 3 for o in opp):  # link condition
+            return False
+        if len(nu | nw) - 2 > max_valence:
+            return False
+        p = 0.5 * (self.v[u] + self.v[w])
+        moved = [i for i in (fu | fw) if i not in shared]
+        if not self._normals_ok(moved, {u: p, w: p}):
+            return False
+        for fid in shared:
+            self.alive[fid] = False
+            for x in self.f[fid]:
+                self.vf[x].discard(fid)
+        for fid in list(self.vf[w]):
+            self.f[fid] = [u if x == w else x for x in self.f[fid]]
+            self.vf[u].add(fid)
+        self.vf[w] = set()
+        self.v[u] = p
+        return True
+
+    def flip_pass(self):
+        """One pass of Delaunay flips (opposite angles summing past pi), each face at most once."""
+        half = {}
+        for i, tri in enumerate(self.f):
+            if self.alive[i]:
+                for j in range(3):
+                    half[(tri[j], tri[(j + 1) % 3])] = i
+        touched = set()
+        flips = 0
+        for (a, b), f1 in list(half.items()):
+            if a > b:
+                continue
+            f2 = half.get((b, a))
+            if f2 is None or f1 in touched or f2 in touched:
+                continue
+            c = [x for x in self.f[f1] if x not in (a, b)][0]
+            d = [x for x in self.f[f2] if x not in (a, b)][0]
+            if c == d or d in self.nbrs(c) or len(self.vf[a]) <= 3 or len(self.vf[b]) <= 3:
+                continue
+            P = self.v
+
+            def angle(o, x, y):
+                e1, e2 = P[x] - P[o], P[y] - P[o]
+                return np.arccos(np.clip(e1 @ e2 / (np.linalg.norm(e1) * np.linalg.norm(e2)), -1, 1))
+
+            if angle(c, a, b) + angle(d, a, b) <= np.pi + 1e-9:
+                continue
+            # f1 holds a->b, f2 holds b->a; the flipped faces (a, d, c) and (b, c, d) keep the orientation.
+            n_old = np.cross(P[b] - P[a], P[c] - P[a]) + np.cross(P[a] - P[b], P[d] - P[b])
+            n1 = np.cross(P[d] - P[a], P[c] - P[a])
+            n2 = np.cross(P[c] - P[b], P[d] - P[b])
+            if n1 @ n_old <= 0 or n2 @ n_old <= 0:
+                continue
+            self.f[f1] = [a, d, c]
+            self.f[f2] = [b, c, d]
+            self.vf[a].discard(f2)
+            self.vf[b].discard(f1)
+            self.vf[c].add(f2)
+            self.vf[d].add(f1)
+            touched.update((f1, f2))
+            flips += 1
+        return flips
+
+    def compact(self):
+        f = np.asarray([t for t, a in zip(self.f, self.alive) if a], dtype=np.int64)
+        used = np.zeros(len(self.v), dtype=bool)
+        used[f.ravel()] = True
+        old = np.flatnonzero(used)
+        new_of_old = np.full(len(self.v), -1, dtype=np.int64)
+        new_of_old[old] = np.arange(len(old))
+        return self.v[old], new_of_old[f]
+
+
+def resample(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
+             removed: Optional[float] = None, relax_iters: int = 3) -> Perturbed:
+    """A different vertex set and connectivity on (nearly) the same surface.
+
+    ``removed = SAMPLING_REMOVED[level - 1]`` of the vertices go by random
+    (short-edge-biased, link-condition-checked) edge collapses to the midpoint;
+    then Delaunay edge flips, and ``relax_iters`` rounds of tangential Laplacian
+    relaxation, each followed by projection onto the input surface, so no output
+    vertex sits on an input vertex. Each landmark goes to the nearest point of the
+    new surface, then to the nearest vertex of that face; all landmarks are kept.
+    ``p2p_to_input`` maps each new vertex to the nearest input vertex (the same
+    nearest-point rule on the input surface).
+    """
+    lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
+    n = len(v)
+    frac = SAMPLING_REMOVED[level - 1] if removed is None else float(removed)
+    target = max(4, int(round(n * (1.0 - frac))))
+    ed = _Editable(v, f)
+    n_alive = n
+    for _ in range(200):
+        if n_alive <= target:
+            break
+        faces = np.asarray([t for t, a in zip(ed.f, ed.alive) if a], dtype=np.int64)
+        edges, _ = _undirected_edges(faces)
+        length = np.linalg.norm(ed.v[edges[:, 0]] - ed.v[edges[:, 1]], axis=1)
+        order = np.argsort(length * rng.uniform(0.5, 1.5, len(edges)), kind="stable")
+        locked = np.zeros(n, dtype=bool)
+        done = 0
+        for u, w in edges[order].tolist():
+            if locked[u] or locked[w]:
+                continue
+            if ed.collapse(u, w):
+                locked[u] = locked[w] = True
+                locked[list(ed.nbrs(u))] = True
+                done += 1
+                n_alive -= 1
+                if n_alive <= target:
+                    break
+        if done == 0:
+            break
+    for _ in range(5):
+        if ed.flip_pass() == 0:
+            break
+    vn, fn = ed.compact()
+    for _ in range(relax_iters):
+        a = _adjacency(len(vn), fn)
+        deg = np.asarray(a.sum(axis=1)).ravel()
+        lap = (a @ vn) / deg[:, None] - vn
+        nrm = _normals(vn, fn)
+        lap -= (lap * nrm).sum(1, keepdims=True) * nrm
+        _, vn, _ = _closest(v, f, vn + 0.5 * lap)
+    carried = {}
+    for key, lm in lms.items():
+        _, pt, fc = _closest(vn, fn, v[lm])
+        carried[key] = _nearest_corner(vn, fn, pt, fc)
+    _, pt, fc = _closest(v, f, vn)
+    p2p = _nearest_corner(v, f, pt, fc)
+    return _finish("sampling", level, mesh, frame, v, f, vn, fn, p2p, lms, carried,
+                   {"removed_fraction": 1.0 - len(vn) / n, "n_vertices": len(vn)})
+
+
+# ---- topological shortcut
+
+
+def _find_shortcut_pair(v, f, rng, max_gap, min_geodesic, facing_cos=0.5, n_best=10):
+    """Two vertices close in space (< max_gap) but far along the surface (> min_geodesic),
+    with normals facing each other; drawn among the ``n_best`` closest such pairs."""
+    nrm = _normals(v, f)
+    pairs = cKDTree(v).query_pairs(max_gap, output_type="ndarray")
+    if len(pairs) == 0:
+        return None
+    d = v[pairs[:, 1]] - v[pairs[:, 0]]
+    e = np.linalg.norm(d, axis=1)
+    ok = ((nrm[pairs[:, 0]] * d).sum(1) > facing_cos * e) & ((nrm[pairs[:, 1]] * -d).sum(1) > facing_cos * e)
+    pairs, e = pairs[ok], e[ok]
+    order = np.argsort(e, kind="stable")
+    g = _edge_graph(v, f)
+    found = []
+    for a, b in pairs[order].tolist():
+        near = csgraph.dijkstra(g, indices=a, limit=min_geodesic)
+        if not np.isfinite(near[b]):
+            found.append((a, b))
+            if len(found) == n_best:
+                break
+    if not found:
+        return None
+    return found[int(rng.integers(len(found)))]
+
+
+def _loop_area(points, axis):
+    """Signed area of a closed polygon ``(l, 3)`` about unit ``axis``."""
+    c = points - points.mean(0)
+    return 0.5 * float(np.cross(c, np.roll(c, -1, axis=0)).sum(0) @ axis)
+
+
+def _zipper(loop_a, loop_b, v):
+    """Triangles bridging boundary loop A with loop B (both in face orientation).
+
+    A is walked forwards and B backwards; each triangle uses a rim edge in the
+    direction opposite to its face, so the result stays consistently oriented.
+    """
+    bb = loop_b[::-1]
+    start = int(np.argmin(np.linalg.norm(v[bb] - v[loop_a[0]], axis=1)))
+    bb = np.roll(bb, -start)
+    p, q = len(loop_a), len(bb)
+    i = j = 0
+    tris = []
+    while i < p or j < q:
+        ai, ai1 = loop_a[i % p], loop_a[(i + 1) % p]
+        bj, bj1 = bb[j % q], bb[(j + 1) % q]
+        adv_a = j >= q or (i < p and np.linalg.norm(v[ai1] - v[bj]) <= np.linalg.norm(v[ai] - v[bj1]))
+        if adv_a:
+            tris.append((ai1, ai, bj))
+            i += 1
+        else:
+            tris.append((bj, bj1, ai))
+            j += 1
+    return np.asarray(tris, dtype=np.int64)
+
+
+def add_shortcut(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
+                 radius: Optional[float] = None, max_gap: float = 0.12, min_geodesic: float = 0.35) -> Perturbed:
+    """Glue two nearby surface regions with a tube (a topological shortcut, genus + 1).
+
+    Finds two vertices closer than ``max_gap`` in space but farther than
+    ``min_geodesic`` along the surface, whose normals face each other (e.g. a
+    hand near a thigh), removes a geodesic disc of radius
+    ``SHORTCUT_RADIUS[level - 1]`` around each (unit-area scale) and bridges the
+    two rims with one strip of triangles. The Euler characteristic drops by 2;
+    no vertex is added, landmarks in the discs are dropped.
+
+    Raises:
+      DfmError: no such pair of regions (e.g. a convex shape), or the cut discs
+        do not leave exactly two simple facing rims.
+    """
+    lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
+    pair = _find_shortcut_pair(v, f, rng, max_gap, min_geodesic)
+    if pair is None:
+        raise DfmError(
+            f"topology on {mesh.name}: no two surface regions closer than {max_gap} (unit-area scale) "
+            f"that are more than {min_geodesic} apart along the surface"
+        )
+    a, b = pair
+    r = SHORTCUT_RADIUS[level - 1] if radius is None else float(radius)
+    g = _edge_graph(v, f)
+    gone = np.zeros(len(v), dtype=bool)
+    for c in (a, b):
+        gone |= csgraph.dijkstra(g, indices=c, limit=r) < r
+    before = {frozenset(l.tolist()) for l in boundary_loops(mesh)}
+    vc, fc, old = _remove_faces(v, f, gone[f].any(axis=1), connected_components(mesh))
+    loops = [l for l in boundary_loops(Mesh(vc, fc)) if frozenset(old[l].tolist()) not in before]
+    if len(loops) != 2:
+        raise DfmError(f"topology on {mesh.name}: the two cut discs left {len(loops)} new rims, not 2")
+    centre = [v[a], v[b]]
+    la, lb = loops
+    if np.linalg.norm(vc[la].mean(0) - centre[0]) > np.linalg.norm(vc[lb].mean(0) - centre[0]):
+        la, lb = lb, la
+    axis = vc[lb].mean(0) - vc[la].mean(0)
+    axis /= max(np.linalg.norm(axis), 1e-30)
+    sa, sb = _loop_area(vc[la], axis), _loop_area(vc[lb][::-1], axis)
+    if sa * sb <= 0:
+        raise DfmError(f"topology on {mesh.name}: the two rims do not face each other")
+    tube = _zipper(la, lb, vc)
+    fn = np.concatenate([fc, tube])
+    return _finish("topology", level, mesh, frame, v, f, vc, fn, old, lms, None,
+                   {"pair": np.asarray([a, b]), "gap_unit": float(np.linalg.norm(v[a] - v[b])),
+                    "radius_unit": r, "tube_faces": len(tube)})
+
+
+# --------------------------------------------------------------------------- dispatcher
+
+_FUNCS: Dict[str, Callable[..., Perturbed]] = {
+    "noise": add_noise,
+    "shot_noise": add_shot_noise,
+    "holes": cut_holes,
+    "micro_holes": cut_micro_holes,
+    "local_scale": scale_locally,
+    "sampling": resample,
+    "topology": add_shortcut,
+}
+
+
+def perturb(mesh: Mesh, landmarks: Mapping[str, np.ndarray], kind: str, level: int, seed: SeedLike,
+            **params) -> Perturbed:
+    """Apply perturbation ``kind`` (one of :data:`KINDS`) at ``level`` (1..5).
+
+    Extra keyword ``params`` go to the perturbation's function (e.g.
+    ``n_holes=5`` for ``"holes"``). Raises :class:`DfmError` for an unknown kind,
+    a bad level/landmark/seed, or when no valid mesh can be produced.
+    """
+    if kind not in _FUNCS:
+        raise DfmError(f"unknown perturbation {kind!r}; choose one of {', '.join(KINDS)}")
+    try:
+        return _FUNCS[kind](mesh, landmarks, level, seed, **params)
+    except TypeError as e:
+        if "unexpected keyword" in str(e):
+            raise DfmError(f"perturbation {kind!r}: {e}") from None
+        raise

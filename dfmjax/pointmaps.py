@@ -1,0 +1,169 @@
+"""Point maps from functional maps and back (SPEC.md step 7), in JAX.
+
+Conventions (pyFM's): ``C_ab`` maps functions on a to functions on b, shape
+``(k_b, k_a)``; ``p2p_ba`` is a point map from b to a: an int32 array of length
+``n_b`` whose entry ``y`` is the index of a vertex of a.
+
+* :func:`nn_query` — exact nearest neighbours by brute force, in bounded-memory
+  chunks of queries (never an ``n x m`` distance matrix), jit-compiled.
+* :func:`p2p_from_fmap` — ``C_ab`` to ``p2p_ba``: vertex ``y`` of b goes to the
+  vertex ``x`` of a whose row of ``evecs_a C_ab^T`` is nearest to row ``y`` of
+  ``evecs_b`` (the convention of pyFM and of the original functional-maps paper).
+* :func:`fmap_from_p2p` — ``p2p_ba`` to ``C_ab``, the spectral representation of
+  the pull-back of functions by the point map.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from dfmjax.fmaps import projection_matrix
+
+__all__ = ["DEFAULT_CHUNK", "nn_query", "p2p_from_fmap", "fmap_from_p2p", "nn_core"]
+
+#: Queries per chunk: a chunk holds a ``(chunk, n)`` float32 distance block
+#: (256 x 5,000 x 4 B = 5 MB, 256 x 50,000 x 4 B = 51 MB).
+DEFAULT_CHUNK = 256
+
+
+def _first_argmin_rows(d: jax.Array) -> jax.Array:
+    """Index of the first minimum of each row of ``d (c, n)``, int32.
+
+    Same result as ``jnp.argmin(d, axis=1)`` (first index on ties) but built from
+    two plain min-reductions, which XLA:CPU vectorises (its variadic argmin
+    reduction is about twice slower here).
+    """
+    m = jnp.min(d, axis=1, keepdims=True)
+    iota = lax.broadcasted_iota(jnp.int32, d.shape, 1)
+    return jnp.min(jnp.where(d <= m, iota, jnp.int32(d.shape[1])), axis=1)
+
+
+def nn_core(x: jax.Array, y: jax.Array, x_mask: Optional[jax.Array] = None, chunk: int = DEFAULT_CHUNK) -> jax.Array:
+    """Un-jitted body of :func:`nn_query` (for use inside other traced code)."""
+    x = jnp.asarray(x, jnp.float32)
+    y = jnp.asarray(y, jnp.float32)
+    n, d = x.shape
+    m = y.shape[0]
+    if y.shape[1] != d:
+        raise ValueError(f"x has {d} columns, y has {y.shape[1]}")
+    xx = jnp.sum(x * x, axis=1)
+    if x_mask is not None:
+        keep = jnp.asarray(x_mask) > 0
+        x = jnp.where(keep[:, None], x, 0.0)
+        xx = jnp.where(keep, jnp.sum(x * x, axis=1), jnp.inf)
+    # Squared distance up to the per-query constant ||y||^2, as ONE product:
+    # [x, ||x||^2] . [-2 y, 1] = ||x||^2 - 2 x.y  (masked rows of x: +inf).
+    xa_t = jnp.concatenate([x, xx[:, None]], axis=1).T  # (d + 1, n)
+    ya = jnp.concatenate([-2.0 * y, jnp.ones((m, 1), jnp.float32)], axis=1)  # (m, d + 1)
+    c = int(max(1, min(chunk, m)))
+    n_chunks = -(-m // c)
+    pad = n_chunks * c - m
+    if pad:
+        ya = jnp.concatenate([ya, jnp.zeros((pad, d + 1), jnp.float32)], axis=0)
+    blocks = ya.reshape(n_chunks, c, d + 1)
+
+    def one_chunk(yb):
+        return _first_argmin_rows(yb @ xa_t)  # (c,)
+
+    idx = lax.map(one_chunk, blocks).reshape(-1)
+    return idx[:m]
+
+
+@functools.partial(jax.jit, static_argnames=("chunk",))
+def nn_query(x: jax.Array, y: jax.Array, x_mask: Optional[jax.Array] = None, chunk: int = DEFAULT_CHUNK) -> jax.Array:
+    """Exact nearest neighbour in ``x`` of every row of ``y`` (squared Euclidean).
+
+    Brute force in float32, computed over chunks of ``chunk`` query rows with
+    :func:`jax.lax.map`, so peak memory is ``O(chunk * n)``, not ``O(n * m)``.
+    Ties go to the lowest index (as :func:`numpy.argmin`).
+
+    Args:
+      x: ``(n, d)`` reference points (searched).
+      y: ``(m, d)`` query points.
+      x_mask: optional ``(n,)``; rows of ``x`` with mask 0 are never returned
+        (if every row is masked the result is 0).
+      chunk: queries per chunk (static).
+
+    Returns:
+      ``(m,) int32`` indices into ``x``.
+    """
+    return nn_core(x, y, x_mask, chunk)
+
+
+@functools.partial(jax.jit, static_argnames=("chunk",))
+def p2p_from_fmap(
+    C_ab: jax.Array,
+    evecs_a: jax.Array,
+    evecs_b: jax.Array,
+    mask_a: Optional[jax.Array] = None,
+    chunk: int = DEFAULT_CHUNK,
+) -> jax.Array:
+    """Point map b -> a from a functional map a -> b (SPEC.md convention).
+
+    Vertex ``y`` of b is sent to the vertex ``x`` of a minimising
+    ``|| (evecs_a[:, :k_a] C_ab^T)[x] - evecs_b[y, :k_b] ||``.
+    For a point map a -> b, pass ``C_ba`` (and swap the bases).
+
+    Args:
+      C_ab: ``(k_b, k_a)`` functional map (functions on a -> functions on b).
+      evecs_a: ``(n_a, K_a)`` eigenvectors of a, ``K_a >= k_a`` (extra columns ignored).
+      evecs_b: ``(n_b, K_b)`` eigenvectors of b, ``K_b >= k_b``.
+      mask_a: optional ``(n_a,)``: padded vertices of a (mask 0) are never chosen.
+      chunk: queries per chunk.
+
+    Returns:
+      ``p2p_ba (n_b,) int32``, indices into a's vertices.
+    """
+    k_b, k_a = C_ab.shape
+    if evecs_a.shape[1] < k_a or evecs_b.shape[1] < k_b:
+        raise ValueError(f"C_ab is {C_ab.shape} but evecs have {evecs_a.shape[1]} / {evecs_b.shape[1]} columns")
+    C_ab = jnp.asarray(C_ab, jnp.float32)
+    emb_a = jnp.asarray(evecs_a[:, :k_a], jnp.float32) @ C_ab.T  # (n_a, k_b)
+    emb_b = jnp.asarray(evecs_b[:, :k_b], jnp.float32)  # (n_b, k_b)
+    return nn_core(emb_a, emb_b, mask_a, chunk)
+
+
+@jax.jit
+def fmap_from_p2p(
+    p2p_ba: jax.Array,
+    evecs_a: jax.Array,
+    evecs_b: jax.Array,
+    mass_b: Optional[jax.Array] = None,
+    mask_b: Optional[jax.Array] = None,
+) -> jax.Array:
+    """Functional map a -> b representing the point map ``p2p_ba``.
+
+    A function ``f`` on a is pulled back to b by ``(f o p2p_ba)(y) = f(p2p_ba[y])``;
+    ``C_ab`` is the matrix of that operator in the two bases:
+    ``C_ab = Phi_b^+ Phi_a[p2p_ba]``, with the pseudo-inverse either
+
+    * **mass-weighted** (``mass_b`` given): ``Phi_b^T diag(mass_b) Phi_a[p2p_ba]``,
+      exact for ``mass_b``-orthonormal ``Phi_b`` on the full mesh (as pyFM with ``A2``);
+    * **least squares** (``mass_b`` None): ``lstsq(Phi_b, Phi_a[p2p_ba])``, valid
+      also for sub-sampled vertices.
+
+    Args:
+      p2p_ba: ``(n_b,)`` int indices into a.
+      evecs_a: ``(n_a, k_a)``; evecs_b: ``(n_b, k_b)`` (all columns are used).
+      mass_b: optional ``(n_b,)`` vertex areas of b.
+      mask_b: optional ``(n_b,)``: padded vertices of b (mask 0) are ignored.
+
+    Returns:
+      ``C_ab (k_b, k_a)`` float32.
+    """
+    evecs_a = jnp.asarray(evecs_a, jnp.float32)
+    evecs_b = jnp.asarray(evecs_b, jnp.float32)
+    pulled = evecs_a[jnp.asarray(p2p_ba)]  # (n_b, k_a)
+    if mask_b is not None:
+        pulled = jnp.where(jnp.asarray(mask_b)[:, None] > 0, pulled, 0.0)
+    if mass_b is not None:
+        w = jnp.asarray(mass_b, jnp.float32)
+        if mask_b is not None:
+            w = jnp.where(jnp.asarray(mask_b) > 0, w, 0.0)
+        return evecs_b.T @ (w[:, None] * pulled)
+    return projection_matrix(evecs_b, mask_b) @ pulled

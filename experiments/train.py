@@ -1,0 +1,82 @@
+r"""Train the dual Siamese deep functional map.
+
+Usage:
+  python experiments/train.py --config experiments/configs/faust_cpu.py --workdir runs/faust_cpu
+
+Re-running the same command resumes from the last checkpoint, replaying exactly
+the steps the uninterrupted run would have taken (same pairs, same
+augmentation). A workdir that holds a run with another config is refused.
+
+Every flag below overrides the config file's value when given.
+"""
+
+import dataclasses
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from absl import flags
+
+from dfmjax import cli
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("config", "experiments/configs/faust_cpu.py", "Python config file defining get_config() -> TrainConfig.")
+flags.DEFINE_string("workdir", None, "Run directory (config.json, checkpoints/, history.jsonl). Required.")
+flags.DEFINE_string("data_root", None, "Dataset root in the off + corres/*.vts layout (overrides the config).")
+flags.DEFINE_integer("steps", None, "Optimisation steps (paper: 10000).")
+flags.DEFINE_integer("batch_pairs", None, "Shape pairs per step (paper: 4).")
+flags.DEFINE_integer("seed", None, "Seed of the pair order, initialisation and augmentation.")
+flags.DEFINE_enum("backbone", None, ["kpconv", "diffusionnet"], "Feature extractor (overrides the config's, with its defaults).")
+flags.DEFINE_integer("ckpt_every", 200, "Checkpoint every N steps (atomic; the last 2 are kept).")
+flags.DEFINE_integer("log_every", 20, "Log step, loss, steps/s and ETA every N steps.")
+flags.DEFINE_integer("val_every", 500, "Score a few training-split pairs every N steps (0: never).")
+flags.DEFINE_integer("stop_at", None, "Stop after this step (the schedule still targets --steps).")
+flags.DEFINE_float("watchdog", 900.0, "Exit with status 3 if no step finishes for this many seconds (0: off).")
+flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory (default $DFMJAX_CACHE or ~/.cache/dfmjax).")
+
+
+def build_config():
+    from dfmjax.model import ModelConfig
+
+    cfg = cli.load_config_file(FLAGS.config)
+    over = {}
+    for name in ("data_root", "steps", "batch_pairs", "seed"):
+        if getattr(FLAGS, name) is not None:
+            over[name] = getattr(FLAGS, name)
+    if FLAGS.backbone is not None and FLAGS.backbone != cfg.model.backbone:
+        over["model"] = dataclasses.replace(cfg.model, backbone=FLAGS.backbone, backbone_cfg=(("preset", "cpu"),))
+    return dataclasses.replace(cfg, **over)
+
+
+def main(argv):
+    from dfmjax import cache
+    from dfmjax.datasets import ShapeDataset
+    from dfmjax.errors import DfmError
+    from dfmjax.evaluation import make_validation_fn
+    from dfmjax.train import train
+
+    if len(argv) > 1:
+        raise DfmError(f"unexpected arguments: {' '.join(argv[1:])}")
+    if not FLAGS.workdir:
+        raise DfmError("--workdir is required")
+    if FLAGS.cache_dir:
+        cache.set_cache_dir(FLAGS.cache_dir)
+    cfg = build_config()
+    ds = ShapeDataset(cfg.data_root)
+    val_fn = make_validation_fn(cfg, ds) if FLAGS.val_every > 0 and cfg.n_val_pairs > 0 else None
+    train(
+        cfg,
+        FLAGS.workdir,
+        ckpt_every=FLAGS.ckpt_every,
+        log_every=FLAGS.log_every,
+        val_every=max(FLAGS.val_every, 1),
+        stop_at=FLAGS.stop_at,
+        watchdog_s=FLAGS.watchdog,
+        val_fn=val_fn,
+    )
+    print(f"done: checkpoints in {os.path.join(FLAGS.workdir, 'checkpoints')}")
+
+
+if __name__ == "__main__":
+    cli.run(main)
