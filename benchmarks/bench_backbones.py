@@ -114,12 +114,11 @@ def main(argv=None):
         "diffusionnet": {},
         "kpconv": {},
     }
-    dn_cfgs = {"CPU_CONFIG": dn.CPU_CONFIG}
+    dn_cfgs = {"CPU_CONFIG": dn.CPU_CONFIG, "CPU_LARGE_CONFIG": dn.CPU_LARGE_CONFIG}
     if a.sweep:
         dn_cfgs.update(
             {
                 "FULL_CONFIG": dn.FULL_CONFIG,
-                "w64_b4_k128_mlp1": dataclasses.replace(dn.CPU_CONFIG, width=64, n_blocks=4, k_eig=128, mlp_depth=1),
                 "w32_b4_k128_mlp1": dataclasses.replace(dn.CPU_CONFIG, width=32, n_blocks=4, k_eig=128, mlp_depth=1),
                 "w48_b3_k64_mlp1": dataclasses.replace(dn.CPU_CONFIG, width=48, n_blocks=3, k_eig=64, mlp_depth=1),
                 "CPU_sparse_gradient": dataclasses.replace(dn.CPU_CONFIG, gradient_mode="sparse"),
@@ -133,9 +132,10 @@ def main(argv=None):
     try:
         from dfmjax.features import kpconv  # noqa: F401
 
-        kp_cfgs = {n: getattr(kpconv, n) for n in dir(kpconv) if n.endswith("CONFIG") and "CPU" in n.upper()}
-        if not kp_cfgs:
-            raise RuntimeError("dfmjax.features.kpconv defines no *CPU*CONFIG")
+        names = [n for n in ("CPU", "CPU_CONFIG") if hasattr(kpconv, n)]
+        if not names:
+            raise RuntimeError("dfmjax.features.kpconv defines no CPU / CPU_CONFIG configuration")
+        kp_cfgs = {n: getattr(kpconv, n) for n in names}
         for name, cfg in kp_cfgs.items():
             r = bench_backbone(kpconv, cfg, mesh, basis, a.repeats)
             res["kpconv"][name] = r

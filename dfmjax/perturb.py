@@ -259,6 +259,18 @@ def _vertex_face_table(n: int, f: np.ndarray) -> np.ndarray:
     return table
 
 
+def _cross(x, y):
+    """Cross product of ``(..., 3)`` arrays (np.cross is slow on tiny inputs)."""
+    return np.stack(
+        [
+            x[..., 1] * y[..., 2] - x[..., 2] * y[..., 1],
+            x[..., 2] * y[..., 0] - x[..., 0] * y[..., 2],
+            x[..., 0] * y[..., 1] - x[..., 1] * y[..., 0],
+        ],
+        axis=-1,
+    )
+
+
 def _closest_on_triangles(p, a, b, c):
     """Closest point to ``p`` on triangles ``(a, b, c)``, all ``(k, 3)`` (Voronoi regions)."""
 
@@ -317,8 +329,9 @@ def _closest(v, f, q, k_vertices: int = 8, chunk: int = 2048):
         _, nn = tree.query(qq, k=k)
         nn = nn.reshape(len(qq), -1)
         cand = table[nn].reshape(len(qq), -1)
-        cand = np.sort(cand, axis=1)  # duplicates are harmless; -1 pads go first
+        cand = np.sort(cand, axis=1)  # -1 pads go first; a face shared by several vertices once
         valid = cand >= 0
+        valid[:, 1:] &= cand[:, 1:] != cand[:, :-1]
         rows, cols = np.nonzero(valid)
         fid = cand[rows, cols]
         tri = f[fid]
@@ -546,11 +559,42 @@ def add_shot_noise(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, 
                    {"spikes": idx, "amplitude_unit": amp})
 
 
-def _spread_centres(v, rng, count, min_dist):
-    """Up to ``count`` random vertices, pairwise farther apart than ``min_dist`` (level-independent)."""
+def _ball(graph, centre, radius) -> np.ndarray:
+    """``(n,) bool``: vertices closer than ``radius`` to ``centre`` along mesh edges."""
+    return csgraph.dijkstra(graph, indices=int(centre), limit=radius) < radius
+
+
+def _cuts_a_disc(v, f, gone) -> bool:
+    """Whether removing the faces around vertices ``gone`` opens exactly one new simple
+    rim and splits no component (the removed region is a topological disc)."""
+    n_loops = len(boundary_loops(Mesh(v, f))) if len(boundary_edges(Mesh(v, f))) else 0
+    rest = f[~gone[f].any(axis=1)]
+    if len(rest) == 0:
+        return False
+    cut = Mesh(v, rest)
+    be = boundary_edges(cut)
+    if np.bincount(be.ravel(), minlength=len(v)).max() > 2:  # bow-tie vertex
+        return False
+    try:
+        loops = boundary_loops(cut)
+    except DfmError:
+        return False
+    used = np.zeros(len(v), dtype=bool)
+    used[rest.ravel()] = True
+    comp_before = connected_components(Mesh(v, f))
+    rows = np.concatenate([rest[:, 0], rest[:, 1], rest[:, 2]])
+    cols = np.concatenate([rest[:, 1], rest[:, 2], rest[:, 0]])
+    g = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(v), len(v)))
+    n_comp = csgraph.connected_components(g, directed=False)[0] - int((~used).sum())
+    return len(loops) == n_loops + 1 and n_comp == comp_before
+
+
+def _spread_centres(v, f, graph, rng, count, min_dist, radius):
+    """Up to ``count`` random vertices, pairwise farther apart than ``min_dist``, whose
+    ``radius`` ball is a disc (level-independent: ``radius`` is the largest level's)."""
     chosen = []
     for i in rng.permutation(len(v)):
-        if all(np.linalg.norm(v[i] - v[j]) > min_dist for j in chosen):
+        if all(np.linalg.norm(v[i] - v[j]) > min_dist for j in chosen) and _cuts_a_disc(v, f, _ball(graph, i, radius)):
             chosen.append(int(i))
             if len(chosen) == count:
                 break
@@ -562,14 +606,20 @@ def cut_holes(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed:
     """Remove every vertex within geodesic (edge-graph) distance ``radius`` of a few centres.
 
     ``n_holes`` centres are drawn pairwise more than ``2.5 * HOLE_RADIUS[-1]``
-    apart (the same centres at every level); ``radius = HOLE_RADIUS[level - 1]``
-    on the unit-area scale. The faces around removed vertices go; landmarks on
+    apart, each where a ball of the largest level's radius is a topological disc
+    (so a hole never cuts a limb off or wraps around a thin part), the same
+    centres at every level; ``radius = HOLE_RADIUS[level - 1]`` on the
+    unit-area scale. The faces around removed vertices go; landmarks on
     removed vertices are dropped.
     """
     lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
-    centres = _spread_centres(v, rng, int(n_holes), 2.5 * HOLE_RADIUS[-1])
     r = HOLE_RADIUS[level - 1] if radius is None else float(radius)
-    d = csgraph.dijkstra(_edge_graph(v, f), indices=centres, limit=r, min_only=True)
+    r_max = max(HOLE_RADIUS[-1], r)
+    graph = _edge_graph(v, f)
+    centres = _spread_centres(v, f, graph, rng, int(n_holes), 2.5 * r_max, r_max)
+    if len(centres) == 0:
+        raise DfmError(f"holes on {mesh.name}: no vertex whose {r_max:.3g}-ball is a disc")
+    d = csgraph.dijkstra(graph, indices=centres, limit=r, min_only=True)
     gone = d < r
     vn, fn, old = _remove_faces(v, f, gone[f].any(axis=1), connected_components(mesh))
     return _finish("holes", level, mesh, frame, v, f, vn, fn, old, lms, None,
@@ -656,8 +706,8 @@ class _Editable:
         new = old.copy()
         for x, p in pos_of.items():
             new[tri == x] = p
-        n_old = np.cross(old[:, 1] - old[:, 0], old[:, 2] - old[:, 0])
-        n_new = np.cross(new[:, 1] - new[:, 0], new[:, 2] - new[:, 0])
+        n_old = _cross(old[:, 1] - old[:, 0], old[:, 2] - old[:, 0])
+        n_new = _cross(new[:, 1] - new[:, 0], new[:, 2] - new[:, 0])
         lo, ln = np.linalg.norm(n_old, axis=1), np.linalg.norm(n_new, axis=1)
         return bool(np.all((n_old * n_new).sum(1) > min_cos * lo * ln) and np.all(ln > 1e-3 * lo))
 
@@ -694,43 +744,57 @@ class _Editable:
 
     def flip_pass(self):
         """One pass of Delaunay flips (opposite angles summing past pi), each face at most once."""
-        half = {}
-        for i, tri in enumerate(self.f):
-            if self.alive[i]:
-                for j in range(3):
-                    half[(tri[j], tri[(j + 1) % 3])] = i
+        fids = np.flatnonzero(self.alive)
+        tri = np.asarray([self.f[i] for i in fids], dtype=np.int64)
+        P = self.v
+        # Half-edge j of face t goes tri[t, j] -> tri[t, j+1]; its opposite corner is tri[t, j+2].
+        src = tri.ravel()
+        dst = np.roll(tri, -1, axis=1).ravel()
+        opp = np.roll(tri, -2, axis=1).ravel()
+        face = np.repeat(fids, 3)
+        n = len(P)
+        key = src * n + dst
+        twin_key = dst * n + src
+        order = np.argsort(key)
+        pos = np.searchsorted(key[order], twin_key)
+        pos = np.minimum(pos, len(key) - 1)
+        has = key[order][pos] == twin_key
+        twin = np.where(has, order[pos], -1)
+        h = np.flatnonzero(has & (src < dst))
+        if len(h) == 0:
+            return 0
+        t = twin[h]
+
+        def angle(o, x, y):
+            e1, e2 = P[x] - P[o], P[y] - P[o]
+            cos = (e1 * e2).sum(1) / np.maximum(np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+            return np.arccos(np.clip(cos, -1.0, 1.0))
+
+        a, b, c, d = src[h], dst[h], opp[h], opp[t]
+        total = angle(c, a, b) + angle(d, a, b)
+        cand = np.flatnonzero(total > np.pi + 1e-9)
+        cand = cand[np.argsort(-total[cand], kind="stable")]
         touched = set()
         flips = 0
-        for (a, b), f1 in list(half.items()):
-            if a > b:
+        for k in cand.tolist():
+            f1, f2 = int(face[h[k]]), int(face[t[k]])
+            aa, bb, cc, dd = int(a[k]), int(b[k]), int(c[k]), int(d[k])
+            if f1 in touched or f2 in touched or cc == dd:
                 continue
-            f2 = half.get((b, a))
-            if f2 is None or f1 in touched or f2 in touched:
-                continue
-            c = [x for x in self.f[f1] if x not in (a, b)][0]
-            d = [x for x in self.f[f2] if x not in (a, b)][0]
-            if c == d or d in self.nbrs(c) or len(self.vf[a]) <= 3 or len(self.vf[b]) <= 3:
-                continue
-            P = self.v
-
-            def angle(o, x, y):
-                e1, e2 = P[x] - P[o], P[y] - P[o]
-                return np.arccos(np.clip(e1 @ e2 / (np.linalg.norm(e1) * np.linalg.norm(e2)), -1, 1))
-
-            if angle(c, a, b) + angle(d, a, b) <= np.pi + 1e-9:
+            if dd in self.nbrs(cc) or len(self.vf[aa]) <= 3 or len(self.vf[bb]) <= 3:
                 continue
             # f1 holds a->b, f2 holds b->a; the flipped faces (a, d, c) and (b, c, d) keep the orientation.
-            n_old = np.cross(P[b] - P[a], P[c] - P[a]) + np.cross(P[a] - P[b], P[d] - P[b])
-            n1 = np.cross(P[d] - P[a], P[c] - P[a])
-            n2 = np.cross(P[c] - P[b], P[d] - P[b])
+            n_old = _cross(P[bb] - P[aa], P[cc] - P[aa]) + _cross(P[aa] - P[bb], P[dd] - P[bb])
+            n1 = _cross(P[dd] - P[aa], P[cc] - P[aa])
+            n2 = _cross(P[cc] - P[bb], P[dd] - P[bb])
             if n1 @ n_old <= 0 or n2 @ n_old <= 0:
                 continue
-            self.f[f1] = [a, d, c]
-            self.f[f2] = [b, c, d]
-            self.vf[a].discard(f2)
-            self.vf[b].discard(f1)
-            self.vf[c].add(f2)
-            self.vf[d].add(f1)
+            self.f[f1] = [aa, dd, cc]
+            self.f[f2] = [bb, cc, dd]
+            self.vf[aa].discard(f2)
+            self.vf[bb].discard(f1)
+            self.vf[cc].add(f2)
+            self.vf[dd].add(f1)
             touched.update((f1, f2))
             flips += 1
         return flips
@@ -809,29 +873,61 @@ def resample(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: 
 # ---- topological shortcut
 
 
-def _find_shortcut_pair(v, f, rng, max_gap, min_geodesic, facing_cos=0.5, n_best=10):
-    """Two vertices close in space (< max_gap) but far along the surface (> min_geodesic),
-    with normals facing each other; drawn among the ``n_best`` closest such pairs."""
+def _pivot_distances(graph, n_pivots=32) -> np.ndarray:
+    """Edge-graph distances ``(n_pivots, n)`` from farthest-point-sampled pivot vertices."""
+    n = graph.shape[0]
+    rows = []
+    nearest = np.full(n, np.inf)
+    p = 0
+    for _ in range(min(n_pivots, n)):
+        d = csgraph.dijkstra(graph, indices=p)
+        rows.append(d)
+        nearest = np.minimum(nearest, d)
+        finite = np.where(np.isfinite(nearest), nearest, -1.0)
+        p = int(np.argmax(finite))
+        if finite[p] <= 0:
+            break
+    return np.asarray(rows)
+
+
+def _shortcut_candidates(v, f, graph, max_gap, min_geodesic, facing_cos=0.5, n_best=8, separation=0.1):
+    """Up to ``n_best`` vertex pairs close in space (< ``max_gap``) but far along the
+    surface (> ``min_geodesic``) whose normals face each other, closest first, in
+    distinct contact regions (endpoints together more than ``separation`` away
+    from an earlier pair's).
+
+    "Far along the surface" is proved with the triangle-inequality lower bound
+    ``max_p |d(p, a) - d(p, b)|`` over farthest-point pivots ``p`` (pairs in
+    different components count as far); pairs it cannot prove far are skipped.
+    """
     nrm = _normals(v, f)
     pairs = cKDTree(v).query_pairs(max_gap, output_type="ndarray")
     if len(pairs) == 0:
-        return None
+        return []
     d = v[pairs[:, 1]] - v[pairs[:, 0]]
     e = np.linalg.norm(d, axis=1)
     ok = ((nrm[pairs[:, 0]] * d).sum(1) > facing_cos * e) & ((nrm[pairs[:, 1]] * -d).sum(1) > facing_cos * e)
     pairs, e = pairs[ok], e[ok]
-    order = np.argsort(e, kind="stable")
-    g = _edge_graph(v, f)
-    found = []
-    for a, b in pairs[order].tolist():
-        near = csgraph.dijkstra(g, indices=a, limit=min_geodesic)
-        if not np.isfinite(near[b]):
-            found.append((a, b))
-            if len(found) == n_best:
-                break
-    if not found:
-        return None
-    return found[int(rng.integers(len(found)))]
+    if len(pairs) == 0:
+        return []
+    piv = _pivot_distances(graph)
+    with np.errstate(invalid="ignore"):
+        gap = np.abs(piv[:, pairs[:, 0]] - piv[:, pairs[:, 1]])
+    gap = np.where(np.isnan(gap), np.inf, gap)  # both unreachable from a pivot: no information
+    far = np.where(np.isinf(piv[:, pairs[:, 0]]) & np.isinf(piv[:, pairs[:, 1]]), 0.0, gap).max(axis=0) > min_geodesic
+    pairs, e = pairs[far], e[far]
+    found: List[Tuple[int, int]] = []
+    for a, b in pairs[np.argsort(e, kind="stable")].tolist():
+        if found:
+            fa, fb = v[[x for x, _ in found]], v[[y for _, y in found]]
+            da, db = np.linalg.norm(fa - v[a], axis=1), np.linalg.norm(fb - v[b], axis=1)
+            ea, eb = np.linalg.norm(fb - v[a], axis=1), np.linalg.norm(fa - v[b], axis=1)
+            if np.any(np.minimum(da + db, ea + eb) < separation):  # same contact region
+                continue
+        found.append((a, b))
+        if len(found) == n_best:
+            break
+    return found
 
 
 def _loop_area(points, axis):
@@ -840,27 +936,44 @@ def _loop_area(points, axis):
     return 0.5 * float(np.cross(c, np.roll(c, -1, axis=0)).sum(0) @ axis)
 
 
-def _zipper(loop_a, loop_b, v):
+def _zipper(loop_a, loop_b, v, axis):
     """Triangles bridging boundary loop A with loop B (both in face orientation).
 
-    A is walked forwards and B backwards; each triangle uses a rim edge in the
-    direction opposite to its face, so the result stays consistently oriented.
+    A is walked forwards and B backwards (so both turn the same way about
+    ``axis``, the direction from A's centre to B's), starting from the B vertex
+    at the angle nearest to A's first vertex and merging the two loops by
+    arc-length fraction, so the strip never twists. Each triangle uses a rim
+    edge in the direction opposite to its face's, so orientation stays consistent.
     """
     bb = loop_b[::-1]
-    start = int(np.argmin(np.linalg.norm(v[bb] - v[loop_a[0]], axis=1)))
-    bb = np.roll(bb, -start)
+    u = np.cross(axis, [1.0, 0.0, 0.0])
+    if np.linalg.norm(u) < 0.5:
+        u = np.cross(axis, [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+
+    def angle(points, centre):
+        d = points - centre
+        return np.arctan2(d @ w, d @ u)
+
+    a0 = angle(v[loop_a[:1]], v[loop_a].mean(0))[0]
+    diff = np.angle(np.exp(1j * (angle(v[bb], v[bb].mean(0)) - a0)))
+    bb = np.roll(bb, -int(np.argmin(np.abs(diff))))
+
+    def fractions(loop):
+        seg = np.linalg.norm(v[np.roll(loop, -1)] - v[loop], axis=1)
+        return np.concatenate([[0.0], np.cumsum(seg)]) / seg.sum()  # (l + 1,), ends at 1
+
+    ta, tb = fractions(loop_a), fractions(bb)
     p, q = len(loop_a), len(bb)
     i = j = 0
     tris = []
     while i < p or j < q:
-        ai, ai1 = loop_a[i % p], loop_a[(i + 1) % p]
-        bj, bj1 = bb[j % q], bb[(j + 1) % q]
-        adv_a = j >= q or (i < p and np.linalg.norm(v[ai1] - v[bj]) <= np.linalg.norm(v[ai] - v[bj1]))
-        if adv_a:
-            tris.append((ai1, ai, bj))
+        if j >= q or (i < p and ta[i + 1] <= tb[j + 1]):
+            tris.append((loop_a[(i + 1) % p], loop_a[i], bb[j % q]))
             i += 1
         else:
-            tris.append((bj, bj1, ai))
+            tris.append((bb[j], bb[(j + 1) % q], loop_a[i % p]))
             j += 1
     return np.asarray(tris, dtype=np.int64)
 
@@ -881,37 +994,54 @@ def add_shortcut(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, se
         do not leave exactly two simple facing rims.
     """
     lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
-    pair = _find_shortcut_pair(v, f, rng, max_gap, min_geodesic)
-    if pair is None:
+    r = SHORTCUT_RADIUS[level - 1] if radius is None else float(radius)
+    r_max = max(SHORTCUT_RADIUS[-1], r)
+    graph = _edge_graph(v, f)
+    n_comp = connected_components(mesh)
+    candidates = _shortcut_candidates(v, f, graph, max_gap, min_geodesic)
+    if not candidates:
         raise DfmError(
             f"topology on {mesh.name}: no two surface regions closer than {max_gap} (unit-area scale) "
             f"that are more than {min_geodesic} apart along the surface"
         )
-    a, b = pair
-    r = SHORTCUT_RADIUS[level - 1] if radius is None else float(radius)
-    g = _edge_graph(v, f)
-    gone = np.zeros(len(v), dtype=bool)
-    for c in (a, b):
-        gone |= csgraph.dijkstra(g, indices=c, limit=r) < r
-    before = {frozenset(l.tolist()) for l in boundary_loops(mesh)}
-    vc, fc, old = _remove_faces(v, f, gone[f].any(axis=1), connected_components(mesh))
+    reasons = []
+    # The same pair at every level: the first one (in seeded order) that works at the largest radius.
+    for k in rng.permutation(len(candidates)):
+        a, b = candidates[k]
+        try:
+            for c in (a, b):
+                if not _cuts_a_disc(v, f, _ball(graph, c, r_max)):
+                    raise DfmError(f"the {r_max:.3g}-disc around vertex {c} is not a topological disc")
+            _glue(v, f, graph, a, b, r_max, n_comp)
+            break
+        except DfmError as e:
+            reasons.append(str(e))
+    else:
+        raise DfmError(f"topology on {mesh.name}: none of {len(candidates)} candidate pairs could be glued "
+                       f"(first reason: {reasons[0]})")
+    vc, fn, old, n_tube = _glue(v, f, graph, a, b, r, n_comp)
+    return _finish("topology", level, mesh, frame, v, f, vc, fn, old, lms, None,
+                   {"pair": np.asarray([a, b]), "gap_unit": float(np.linalg.norm(v[a] - v[b])),
+                    "radius_unit": r, "tube_faces": n_tube, "rejected_pairs": len(reasons)})
+
+
+def _glue(v, f, graph, a, b, r, n_comp):
+    """Cut the ``r``-discs around ``a`` and ``b`` and bridge their rims; (v, f, old, n_tube)."""
+    gone = _ball(graph, a, r) | _ball(graph, b, r)
+    before = {frozenset(l.tolist()) for l in boundary_loops(Mesh(v, f))}
+    vc, fc, old = _remove_faces(v, f, gone[f].any(axis=1), n_comp)
     loops = [l for l in boundary_loops(Mesh(vc, fc)) if frozenset(old[l].tolist()) not in before]
     if len(loops) != 2:
-        raise DfmError(f"topology on {mesh.name}: the two cut discs left {len(loops)} new rims, not 2")
-    centre = [v[a], v[b]]
+        raise DfmError(f"the two cut discs left {len(loops)} new rims, not 2")
     la, lb = loops
-    if np.linalg.norm(vc[la].mean(0) - centre[0]) > np.linalg.norm(vc[lb].mean(0) - centre[0]):
+    if np.linalg.norm(vc[la].mean(0) - v[a]) > np.linalg.norm(vc[lb].mean(0) - v[a]):
         la, lb = lb, la
     axis = vc[lb].mean(0) - vc[la].mean(0)
     axis /= max(np.linalg.norm(axis), 1e-30)
-    sa, sb = _loop_area(vc[la], axis), _loop_area(vc[lb][::-1], axis)
-    if sa * sb <= 0:
-        raise DfmError(f"topology on {mesh.name}: the two rims do not face each other")
-    tube = _zipper(la, lb, vc)
-    fn = np.concatenate([fc, tube])
-    return _finish("topology", level, mesh, frame, v, f, vc, fn, old, lms, None,
-                   {"pair": np.asarray([a, b]), "gap_unit": float(np.linalg.norm(v[a] - v[b])),
-                    "radius_unit": r, "tube_faces": len(tube)})
+    if _loop_area(vc[la], axis) * _loop_area(vc[lb][::-1], axis) <= 0:
+        raise DfmError("the two rims do not face each other")
+    tube = _zipper(la, lb, vc, axis)
+    return vc, np.concatenate([fc, tube]), old, len(tube)
 
 
 # --------------------------------------------------------------------------- dispatcher

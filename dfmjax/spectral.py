@@ -97,6 +97,15 @@ def lumped_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def _compute_basis(vertices: np.ndarray, faces: np.ndarray, k: int) -> dict:
+    # One BLAS thread: ARPACK's many small dense steps thrash when BLAS threads
+    # compete with other processes (7x slower for k=128 on a loaded 2-core machine).
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return _compute_basis_impl(vertices, faces, k)
+
+
+def _compute_basis_impl(vertices: np.ndarray, faces: np.ndarray, k: int) -> dict:
     W = cotangent_laplacian(vertices, faces)
     mass = lumped_mass(vertices, faces)
     M = sp.diags(mass)
@@ -124,20 +133,32 @@ def _compute_basis(vertices: np.ndarray, faces: np.ndarray, k: int) -> dict:
     return {"evals": evals, "evecs": evecs, "mass": mass}
 
 
-def laplacian_basis(mesh: Mesh, k: int, use_cache: bool = True) -> Basis:
+def canonical_k(k: int) -> int:
+    """The basis size actually computed for a request of ``k``: at least 128, a multiple of 64.
+
+    Asking for 30, 64 or 100 eigenpairs then hits one cache entry (truncated on use).
+    """
+    return max(128, -(-int(k) // 64) * 64)
+
+
+def laplacian_basis(mesh: Mesh, k: int, use_cache: bool = True, exact_k: bool = False) -> Basis:
     """The first ``k`` Laplace-Beltrami eigenpairs of ``mesh`` (cached by content and k).
 
     Args:
       mesh: the mesh (its scale is used as is: eigenvalues scale as 1/area).
       k: number of eigenpairs.
       use_cache: read/write the on-disk cache (:mod:`dfmjax.cache`).
+      exact_k: compute exactly k eigenpairs (default: :func:`canonical_k` of them,
+        cached once and truncated, so different requests share one entry).
 
     Returns:
       A :class:`Basis` with ``evals (k,)``, ``evecs (n, k)``, ``mass (n,)``.
     """
-    key = content_key(mesh.vertices, mesh.faces, k=int(k), v=2)
-    out = cached_arrays("basis", key, lambda: _compute_basis(mesh.vertices, mesh.faces, int(k)), use_cache)
-    return Basis(out["evals"], out["evecs"], out["mass"])
+    kc = int(k) if exact_k else min(canonical_k(k), mesh.n_vertices - 1)
+    kc = max(kc, int(k))
+    key = content_key(mesh.vertices, mesh.faces, k=kc, v=2)
+    out = cached_arrays("basis", key, lambda: _compute_basis(mesh.vertices, mesh.faces, kc), use_cache)
+    return Basis(out["evals"], out["evecs"], out["mass"]).truncate(int(k))
 
 
 def laplacian_bases(

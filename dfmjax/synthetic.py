@@ -48,7 +48,7 @@ On disk (:func:`write_family`)::
       family.json              # generator version, parameters, seed, names
       train.txt, test.txt      # the split, one shape name a line
       test_pairs.txt           # all ordered pairs of distinct test shapes
-      template/template.off    # the symmetric template (+ template.sym.txt, 0-based)
+      template/template.off    # the symmetric template; template.sym.vts: 1-based mirror partners
       shapes/<name>.off
       shapes/corres/<name>.vts, <name>.sym.vts, sampleID.vts (template landmarks, 1-based)
 """
@@ -131,7 +131,7 @@ class _Cage:
         for i, ai, bi in zip(verts, a, b):
             copy[i] = self.add(np.asarray(center) + ru * ai * u_new + rv * bi * v_new)
         half = {(f[k], f[(k + 1) % 4]) for fi in faces for f in [self.q[fi]] for k in range(4)}
-        boundary = [(x, y) for (x, y) in half if (y, x) not in half]
+        boundary = sorted((x, y) for (x, y) in half if (y, x) not in half)
         for x, y in boundary:
             self.q.append([x, y, copy[y], copy[x]])
         for fi in faces:
@@ -330,17 +330,18 @@ def _triangulate_symmetric(v: np.ndarray, quads: np.ndarray, sym: np.ndarray) ->
     half = np.concatenate([t1, t2])
     faces = np.concatenate([half, mirror_faces(half, sym)])
     # the mirrored half must be exactly the quads on the x < 0 side
-    neg = quads[cx < 0]
-    if len(neg) != len(pos):
+    neg = np.sort(quads[cx < 0], axis=1)
+    mirrored = np.sort(sym[pos], axis=1)
+    if len(neg) != len(pos) or not np.array_equal(np.unique(neg, axis=0), np.unique(mirrored, axis=0)):
         raise AssertionError("quad mesh is not mirror-closed")
     return faces
 
 
 @functools.lru_cache(maxsize=8)
 def _template_arrays(n_subdiv: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    v, q = _build_cage()
     if n_subdiv < 1:
-        raise ValueError(f"n_subdiv must be >= 1 (got {n_subdiv})")
+        raise DfmError(f"synthetic template: n_subdiv must be >= 1 (got {n_subdiv})")
+    v, q = _build_cage()
     for _ in range(n_subdiv):
         v, q = _catmull_clark(v, q)
     # orientation: outward normals (positive signed volume)
@@ -364,7 +365,7 @@ def generate_template(n_subdiv: int = 2) -> Tuple[Mesh, np.ndarray]:
     """The exactly mirror-symmetric template of the family.
 
     Args:
-      n_subdiv: Catmull-Clark levels (>= 1). 1: ~800 vertices, 2: ~3,200, 3: ~12,800.
+      n_subdiv: Catmull-Clark levels (>= 1): 714 vertices at 1, 2,850 at 2, 11,394 at 3.
 
     Returns:
       ``(mesh, sym)``: the template ``Mesh`` (vertices ``(n, 3) float64``, y up, about unit
@@ -434,35 +435,51 @@ def _skeleton() -> List[dict]:
     return bones
 
 
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Distance of points ``(n, 3)`` to the segment a-b, and their (unclipped) position
+    ``t`` along it (0 at a, 1 at b)."""
     ab = b - a
-    t = np.clip((p - a) @ ab / (ab @ ab), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+    t = (p - a) @ ab / (ab @ ab)
+    return np.linalg.norm(p - (a + np.clip(t, 0.0, 1.0)[:, None] * ab), axis=1), t
 
 
-def skinning_weights(mesh: Mesh, sym: np.ndarray, blend: float = 0.035) -> np.ndarray:
+def skinning_weights(mesh: Mesh, sym: np.ndarray, blend: float = 0.03, steps: int = 8) -> np.ndarray:
     """Smooth linear-blend-skinning weights of the template, ``(n, n_bones) float64``.
 
     Each vertex first goes to the bone whose capsule it is nearest to (distance to the bone
-    segment minus the bone's radius); the one-hot weights are then diffused over the
-    surface by one implicit heat step ``(M + blend^2 L) W = M W0`` (cotangent Laplacian),
-    so the weights blend smoothly over about ``blend`` around each joint and never leak
-    across a gap between limbs. Rows sum to 1; weights are mirror-symmetric
-    (``W[sym][:, mirror_bone] == W``).
+    segment minus the bone's radius) among the bones it lies alongside; the one-hot weights
+    are then diffused over the surface by ``steps`` implicit heat steps
+    ``(M + blend^2 / steps L) W' = M W`` (cotangent Laplacian), so the weights blend smoothly
+    over about ``blend`` around each joint, decay fast away from it and never leak across a
+    gap between limbs. Weights under 1e-3 are cut; rows sum to 1; weights are
+    mirror-symmetric (``W[sym][:, mirror_bone] == W``).
+
+    Args:
+      mesh, sym: the template from :func:`generate_template` (the skeleton is placed for it).
+      blend: width of the blending band around each joint, in template units.
+      steps: number of implicit heat steps.
     """
     from dfmjax.spectral import cotangent_laplacian, lumped_mass
 
     bones = _skeleton()
     v = mesh.vertices
-    d = np.stack([_segment_distance(v, b["head"], b["tail"]) - b["radius"] for b in bones], axis=1)
+    d, t = zip(*(_segment_distance(v, b["head"], b["tail"]) for b in bones))
+    d = np.stack(d, axis=1) - np.array([b["radius"] for b in bones])
+    t = np.stack(t, axis=1)
+    # a vertex goes to the nearest bone that it lies alongside (not beyond either end);
+    # vertices beyond every bone's ends (finger tips, top of the head) to the nearest bone
+    along = np.where((t > -0.15) & (t < 1.15), d, np.inf)
+    best = np.where(np.isfinite(along).any(axis=1), np.argmin(along, axis=1), np.argmin(d, axis=1))
     w0 = np.zeros_like(d)
-    w0[np.arange(len(v)), np.argmin(d, axis=1)] = 1.0
+    w0[np.arange(len(v)), best] = 1.0
     L = cotangent_laplacian(v, mesh.faces)
     m = lumped_mass(v, mesh.faces)
-    A = (sp.diags(m) + blend**2 * L).tocsc()
-    w = sp.linalg.splu(A).solve(m[:, None] * w0)
+    lu = sp.linalg.splu((sp.diags(m) + (blend**2 / steps) * L).tocsc())
+    w = w0
+    for _ in range(steps):  # backward-Euler steps of the heat flow: a Gaussian-like kernel
+        w = lu.solve(m[:, None] * w)
     w = np.clip(w, 0.0, None)
-    w[w < 1e-4] = 0.0
+    w[w < 1e-3] = 0.0
     w /= w.sum(axis=1, keepdims=True)
     mirror = np.array([b["mirror"] for b in bones])
     w = 0.5 * (w + w[sym][:, mirror])
@@ -497,21 +514,20 @@ def _pose_transforms(bones: List[dict], rng: np.random.Generator, amount: float)
     return A, t
 
 
-@functools.lru_cache(maxsize=8)
-def _rig_cached(key: str, v_bytes: bytes, f_bytes: bytes, n: int, m: int, sym_bytes: bytes):
-    v = np.frombuffer(v_bytes, dtype=np.float64).reshape(n, 3)
-    f = np.frombuffer(f_bytes, dtype=np.int64).reshape(m, 3)
-    sym = np.frombuffer(sym_bytes, dtype=np.int64)
-    w = skinning_weights(Mesh(v, f), sym)
-    w.setflags(write=False)
-    return w
+_RIG_CACHE: Dict[str, np.ndarray] = {}
 
 
 def _rig(mesh: Mesh, sym: np.ndarray) -> np.ndarray:
-    sym = np.ascontiguousarray(sym, dtype=np.int64)
-    key = content_key(mesh.vertices, mesh.faces, sym)
-    return _rig_cached(key, mesh.vertices.tobytes(), mesh.faces.tobytes(), mesh.n_vertices, mesh.n_faces,
-                       sym.tobytes())
+    """Skinning weights of a template, memoised by content (a few templates at most)."""
+    key = content_key(mesh.vertices, mesh.faces, np.asarray(sym, dtype=np.int64))
+    w = _RIG_CACHE.get(key)
+    if w is None:
+        if len(_RIG_CACHE) >= 8:
+            _RIG_CACHE.clear()
+        w = skinning_weights(mesh, np.asarray(sym, dtype=np.int64))
+        w.setflags(write=False)
+        _RIG_CACHE[key] = w
+    return w
 
 
 def template_landmarks(sym: np.ndarray, frac: float = 0.5, seed: int = 0) -> np.ndarray:
@@ -548,96 +564,90 @@ def _min_angle(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return out
 
 
-class _TriMesh:
-    """A mutable triangle mesh for local edits (faces as lists, vertex -> face sets)."""
+def _collapse_vertices(v: np.ndarray, f: np.ndarray, fixed: np.ndarray, rng: np.random.Generator, target: int,
+                       min_angle: float, cos_normal: float, max_rounds: int = 30) -> Tuple[np.ndarray, np.ndarray]:
+    """Remove about ``target`` free vertices by half-edge collapses (``x`` merged into its
+    nearest neighbour ``y``, which stays in place), in vectorised rounds.
 
-    def __init__(self, v: np.ndarray, f: np.ndarray):
-        self.v = np.array(v, dtype=np.float64)
-        self.f = [list(map(int, t)) for t in f]
-        self.alive = [True] * len(self.f)
-        self.vf: List[set] = [set() for _ in range(len(v))]
-        for i, t in enumerate(self.f):
-            for x in t:
-                self.vf[x].add(i)
-        self.removed = np.zeros(len(v), dtype=bool)
+    Each round collapses a set of vertices at graph distance >= 4 from each other (each the
+    largest random priority within its 3-ring), so the collapses touch disjoint regions and
+    can be checked and applied at once. A collapse is kept when the link condition holds
+    (``x`` and ``y`` share exactly two neighbours), the two vertices opposite the edge keep
+    valence >= 4, ``y`` gets valence <= 9, and every changed face keeps its smallest angle
+    above ``min_angle`` and its normal within ``acos(cos_normal)`` of the old one.
 
-    def nbrs(self, x: int) -> set:
-        return {y for fi in self.vf[x] for y in self.f[fi]} - {x}
+    Returns ``(faces (m', 3), removed (n,) bool)``; faces index the original vertex array.
+    """
+    f = np.array(f, dtype=np.int64)
+    n = len(v)
+    removed = np.zeros(n, dtype=bool)
+    done = 0
+    for _ in range(max_rounds):
+        if done >= target:
+            break
+        he_from, he_to = f.ravel(), np.roll(f, -1, axis=1).ravel()
+        he_opp, he_face = np.roll(f, -2, axis=1).ravel(), np.repeat(np.arange(len(f)), 3)
+        deg = np.bincount(he_from, minlength=n)  # closed mesh: valence = incident faces
+        length = np.linalg.norm(v[he_to] - v[he_from], axis=1)
+        # y: the nearest neighbour of each vertex
+        order = np.lexsort((length, he_from))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = he_from[order[1:]] != he_from[order[:-1]]
+        nearest = np.full(n, -1)
+        nearest[he_from[order[first]]] = he_to[order[first]]
+        # an independent set of candidates: the largest priority within the 3-ring
+        prio = rng.random(n)
+        prio[fixed | removed | (deg == 0)] = -1.0
+        ring_max = prio.copy()
+        for _ in range(3):
+            nxt = ring_max.copy()
+            np.maximum.at(nxt, he_from, ring_max[he_to])
+            ring_max = nxt
+        x = np.flatnonzero((prio >= 0) & (prio >= ring_max))
+        x = x[rng.permutation(len(x))][: max(0, target - done)]
+        y = nearest[x]
+        # the two faces on edge x-y and their opposite vertices
+        key = he_from * n + he_to
+        korder = np.argsort(key)
+        ksorted = key[korder]
 
-    def _ok(self, faces_new: List[List[int]], normals_old: np.ndarray, min_angle: float, cos_normal: float) -> bool:
-        fn = np.array(faces_new)
-        if np.any(_min_angle(self.v, fn) < min_angle):
-            return False
-        return bool(np.all(np.einsum("ij,ij->i", _face_normals(self.v, fn), normals_old) > cos_normal))
+        def half_edge(a, b):
+            pos = np.searchsorted(ksorted, a * n + b)
+            return korder[np.minimum(pos, len(ksorted) - 1)]
 
-    def collapse(self, x: int, y: int, min_angle: float, cos_normal: float) -> bool:
-        """Half-edge collapse: remove vertex x, merging it into its neighbour y (y kept in place)."""
-        shared = self.vf[x] & self.vf[y]
-        if len(shared) != 2:
-            return False
-        opp = {z for fi in shared for z in self.f[fi]} - {x, y}
-        nx, ny = self.nbrs(x), self.nbrs(y)
-        if (nx & ny) != opp or len(opp) != 2:
-            return False  # link condition
-        if any(len(self.nbrs(o)) < 5 for o in opp) or len(nx | ny) - 2 > 9:
-            return False
-        changed = sorted(self.vf[x] - shared)
-        new = [[y if z == x else z for z in self.f[fi]] for fi in changed]
-        old_n = _face_normals(self.v, np.array([self.f[fi] for fi in changed]))
-        if not self._ok(new, old_n, min_angle, cos_normal):
-            return False
-        for fi in shared:
-            self.alive[fi] = False
-            for z in self.f[fi]:
-                self.vf[z].discard(fi)
-        for fi, t in zip(changed, new):
-            self.f[fi] = t
-            self.vf[y].add(fi)
-        self.vf[x] = set()
-        self.removed[x] = True
-        return True
-
-    def flip(self, a: int, b: int, min_angle: float, cos_normal: float) -> bool:
-        """Flip edge a-b (faces (a, b, c), (b, a, d) -> (c, a, d), (d, b, c))."""
-        shared = list(self.vf[a] & self.vf[b])
-        if len(shared) != 2:
-            return False
-        f1, f2 = shared
-        t1 = self.f[f1]
-        k = t1.index(a)
-        if t1[(k + 1) % 3] != b:
-            f1, f2 = f2, f1
-            t1 = self.f[f1]
-            k = t1.index(a)
-        c = t1[(k + 2) % 3]
-        d = ({*self.f[f2]} - {a, b}).pop()
-        if d in self.nbrs(c) or len(self.nbrs(a)) < 5 or len(self.nbrs(b)) < 5:
-            return False
-        new = [[c, a, d], [d, b, c]]
-        old_n = _face_normals(self.v, np.array([self.f[f1], self.f[f2]]))
-        old_min = float(_min_angle(self.v, np.array([self.f[f1], self.f[f2]])).min())
-        avg = old_n.sum(axis=0)
-        avg = np.tile(avg / np.linalg.norm(avg), (2, 1))
-        if not self._ok(new, avg, max(min_angle, 0.6 * old_min), cos_normal):
-            return False
-        n1 = _face_normals(self.v, np.array(new))
-        if float(n1[0] @ n1[1]) < cos_normal:
-            return False
-        for fi, t in ((f1, new[0]), (f2, new[1])):
-            for z in self.f[fi]:
-                self.vf[z].discard(fi)
-            self.f[fi] = t
-            for z in t:
-                self.vf[z].add(fi)
-        return True
-
-    def compact(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(vertices, faces, kept)``: kept ``(n',)`` old index of each remaining vertex."""
-        kept = np.flatnonzero(~self.removed)
-        new_of_old = np.full(len(self.v), -1, dtype=np.int64)
-        new_of_old[kept] = np.arange(len(kept))
-        f = np.array([t for t, al in zip(self.f, self.alive) if al], dtype=np.int64)
-        return self.v[kept], new_of_old[f], kept
+        h_xy, h_yx = half_edge(x, y), half_edge(y, x)
+        o1, o2 = he_opp[h_xy], he_opp[h_yx]
+        f1, f2 = he_face[h_xy], he_face[h_yx]
+        adj = sp.csr_matrix((np.ones(len(he_from)), (he_from, he_to)), shape=(n, n))
+        common = np.asarray((adj[x].multiply(adj[y])).sum(axis=1)).ravel()
+        ok = (common == 2) & (deg[o1] >= 5) & (deg[o2] >= 5) & (deg[x] + deg[y] - 4 <= 9)
+        # geometry of the faces around x once x is replaced by y
+        sel_of = np.full(n, -1)
+        sel_of[x] = np.arange(len(x))
+        inc = np.flatnonzero(sel_of[he_from] >= 0)  # half-edges leaving a selected x
+        owner = sel_of[he_from[inc]]
+        face = he_face[inc]
+        keep = (face != f1[owner]) & (face != f2[owner])
+        inc, owner, face = inc[keep], owner[keep], face[keep]
+        old = f[face]
+        new = np.where(old == x[owner][:, None], y[owner][:, None], old)
+        good = (_min_angle(v, new) >= min_angle) & (
+            np.einsum("ij,ij->i", _face_normals(v, new), _face_normals(v, old)) > cos_normal)
+        bad_owner = np.bincount(owner[~good], minlength=len(x)) > 0
+        ok &= ~bad_owner
+        # apply
+        chosen = np.flatnonzero(ok)
+        apply = ok[owner]
+        f[face[apply]] = new[apply]
+        dead = np.zeros(len(f), dtype=bool)
+        dead[f1[chosen]] = True
+        dead[f2[chosen]] = True
+        f = f[~dead]
+        removed[x[chosen]] = True
+        done += len(chosen)
+        if len(chosen) == 0 and len(x) == 0:
+            break
+    return f, removed
 
 
 def _resample(v: np.ndarray, f: np.ndarray, fixed: np.ndarray, rng: np.random.Generator,
@@ -647,36 +657,87 @@ def _resample(v: np.ndarray, f: np.ndarray, fixed: np.ndarray, rng: np.random.Ge
     Returns ``(vertices (n', 3), faces (m', 3), kept (n',))`` with ``kept`` the original index
     of each remaining vertex (in increasing order).
     """
-    tm = _TriMesh(v, f)
     min_angle, cos_normal = np.deg2rad(12.0), np.cos(np.deg2rad(25.0))
-    free = np.flatnonzero(~fixed)
-    n_collapse = int(round(collapse_frac * len(v)))
-    done = 0
-    for x in rng.permutation(free):
-        if done >= n_collapse:
-            break
-        if tm.removed[x]:
-            continue
-        nb = sorted(tm.nbrs(int(x)), key=lambda y: float(np.linalg.norm(tm.v[y] - tm.v[x])))
-        for y in nb:
-            if tm.collapse(int(x), int(y), min_angle, cos_normal):
-                done += 1
-                break
+    n_collapse = int(round(rng.uniform(0.5, 1.0) * collapse_frac * len(v)))
+    ff, removed = _collapse_vertices(v, f, fixed, rng, n_collapse, min_angle, cos_normal)
+    kept = np.flatnonzero(~removed)
+    new_of_old = np.full(len(v), -1, dtype=np.int64)
+    new_of_old[kept] = np.arange(len(kept))
+    vv, ff = v[kept], new_of_old[ff]
     if flip_frac > 0:
-        edges = set()
-        for t, al in zip(tm.f, tm.alive):
-            if al:
-                for i in range(3):
-                    a, b = t[i], t[(i + 1) % 3]
-                    edges.add((min(a, b), max(a, b)))
-        edges = sorted(edges)
-        pick = rng.permutation(len(edges))[: int(round(flip_frac * len(edges)))]
-        for i in pick:
-            tm.flip(*edges[i], min_angle, cos_normal)
-    vv, ff, kept = tm.compact()
+        ff = _flip_edges(vv, ff, rng, flip_frac, min_angle, cos_normal)
     if jitter > 0:
         vv = _jitter(vv, ff, fixed[kept], rng, jitter)
     return vv, ff, kept
+
+
+def _flip_edges(v: np.ndarray, f: np.ndarray, rng: np.random.Generator, frac: float,
+                min_angle: float, cos_normal: float, rounds: int = 4) -> np.ndarray:
+    """Flip about ``frac`` of the edges of a closed manifold mesh, chosen at random among the
+    flips that keep it valid: faces ``(a, b, c), (b, a, d) -> (c, a, d), (d, b, c)``.
+
+    Each round flips an independent set of edges (no two share a face), vectorised: the new
+    edge ``c-d`` must not exist, ``a`` and ``b`` keep valence >= 4, the new faces keep their
+    smallest angle above ``min_angle`` (and above 0.6 of the old one) and stay within
+    ``acos(cos_normal)`` of the old normals (so the surface barely changes).
+    """
+    f = np.array(f, dtype=np.int64)
+    n, m = len(v), len(f)
+    target = int(round(frac * 1.5 * m))
+    flipped = 0
+    for _ in range(rounds):
+        if flipped >= target:
+            break
+        he_from = f.ravel()
+        he_to = np.roll(f, -1, axis=1).ravel()
+        he_opp = np.roll(f, -2, axis=1).ravel()
+        he_face = np.repeat(np.arange(m), 3)
+        key = np.minimum(he_from, he_to) * n + np.maximum(he_from, he_to)
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        # closed manifold: every edge key appears exactly twice
+        h1, h2 = order[0::2], order[1::2]
+        if not np.array_equal(ks[0::2], ks[1::2]):
+            raise AssertionError("edge flips need a closed manifold mesh")
+        ne = len(h1)
+        prio = rng.random(ne)
+        # an edge is a candidate when its priority is the largest among the edges of both faces
+        edge_of_he = np.empty(3 * m, dtype=np.int64)
+        edge_of_he[h1] = np.arange(ne)
+        edge_of_he[h2] = np.arange(ne)
+        face_best = prio[edge_of_he].reshape(m, 3).max(axis=1)
+        cand = (prio >= face_best[he_face[h1]]) & (prio >= face_best[he_face[h2]])
+        # make h1 the half-edge a -> b in f1 = (a, b, c), h2 the half-edge b -> a in f2 = (b, a, d)
+        a, b, c = he_from[h1], he_to[h1], he_opp[h1]
+        d = he_opp[h2]
+        f1, f2 = he_face[h1], he_face[h2]
+        valence = np.bincount(np.concatenate([he_from[h1], he_to[h1]]), minlength=n)
+        existing = np.sort(ks[0::2])
+        cd_key = np.minimum(c, d) * n + np.maximum(c, d)
+        cand &= ~np.isin(cd_key, existing) & (c != d)
+        idx = np.flatnonzero(cand)
+        lose = np.bincount(np.concatenate([a[idx], b[idx]]), minlength=n)
+        ok = (valence[a[idx]] - lose[a[idx]] >= 4) & (valence[b[idx]] - lose[b[idx]] >= 4)
+        idx = idx[ok]
+        # two flips creating the same new edge: drop both
+        u, cnt = np.unique(cd_key[idx], return_counts=True)
+        idx = idx[np.isin(cd_key[idx], u[cnt == 1])]
+        new1 = np.stack([c[idx], a[idx], d[idx]], axis=1)
+        new2 = np.stack([d[idx], b[idx], c[idx]], axis=1)
+        old_n = _face_normals(v, f[f1[idx]]) + _face_normals(v, f[f2[idx]])
+        old_n /= np.maximum(np.linalg.norm(old_n, axis=1, keepdims=True), 1e-300)
+        n1, n2 = _face_normals(v, new1), _face_normals(v, new2)
+        old_min = np.minimum(_min_angle(v, f[f1[idx]]), _min_angle(v, f[f2[idx]]))
+        new_min = np.minimum(_min_angle(v, new1), _min_angle(v, new2))
+        good = (new_min >= np.maximum(min_angle, 0.6 * old_min))
+        good &= (np.einsum("ij,ij->i", n1, old_n) > cos_normal) & (np.einsum("ij,ij->i", n2, old_n) > cos_normal)
+        good &= np.einsum("ij,ij->i", n1, n2) > cos_normal
+        sel = rng.permutation(idx[good])[: max(0, target - flipped)]
+        g = np.isin(idx, sel)
+        f[f1[sel]] = new1[g]
+        f[f2[sel]] = new2[g]
+        flipped += len(sel)
+    return f
 
 
 def _jitter(v: np.ndarray, f: np.ndarray, fixed: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:
@@ -711,23 +772,29 @@ def _jitter(v: np.ndarray, f: np.ndarray, fixed: np.ndarray, rng: np.random.Gene
 # ----------------------------------------------------------------------------------------
 # Samples
 # ----------------------------------------------------------------------------------------
-def _rng(seed: SeedLike) -> np.random.Generator:
-    """A numpy Generator from an int, a sequence of ints, a SeedSequence, a Generator or a JAX key."""
-    if isinstance(seed, np.random.Generator):
-        return seed
-    if isinstance(seed, np.random.SeedSequence):
-        return np.random.default_rng(seed)
-    if isinstance(seed, (int, np.integer)):
-        return np.random.default_rng(np.random.SeedSequence(int(seed)))
-    try:  # a JAX PRNG key (typed or raw uint32 array)
-        import jax
+def _streams(seed: SeedLike, k: int) -> List[np.random.Generator]:
+    """``k`` independent numpy Generators from a seed.
 
-        if hasattr(seed, "dtype") and jax.dtypes.issubdtype(seed.dtype, jax.dtypes.prng_key):
-            seed = jax.random.key_data(seed)
-    except ImportError:  # pragma: no cover - jax is a dependency
-        pass
-    words = np.asarray(seed).astype(np.uint64).ravel()
-    return np.random.default_rng(np.random.SeedSequence([int(x) for x in words]))
+    Ints, sequences of ints, ``SeedSequence`` objects and JAX keys (typed or raw ``uint32``)
+    give the same streams every time; a ``Generator`` gives fresh streams (it is advanced).
+    """
+    if isinstance(seed, np.random.Generator):
+        return list(seed.spawn(k))
+    if isinstance(seed, np.random.SeedSequence):
+        ss = np.random.SeedSequence(seed.entropy, spawn_key=seed.spawn_key, pool_size=seed.pool_size)
+    elif isinstance(seed, (int, np.integer)):
+        ss = np.random.SeedSequence(int(seed))
+    else:
+        try:  # a typed JAX key
+            import jax
+
+            if hasattr(seed, "dtype") and jax.dtypes.issubdtype(seed.dtype, jax.dtypes.prng_key):
+                seed = jax.random.key_data(seed)
+        except ImportError:  # pragma: no cover - jax is a dependency
+            pass
+        words = np.asarray(seed).astype(np.uint64).ravel()
+        ss = np.random.SeedSequence([int(x) for x in words])
+    return [np.random.default_rng(c) for c in ss.spawn(k)]
 
 
 def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -779,10 +846,8 @@ def generate_shape(
     """
     tmesh, sym = template
     sym = np.asarray(sym, dtype=np.int64)
-    rng = _rng(seed)
-    # independent streams, so switching resampling off leaves the pose unchanged
-    r_pose, r_glob, r_res, r_perm = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(4)) \
-        if hasattr(rng.bit_generator, "seed_seq") else (rng, rng, rng, rng)
+    # independent streams, so that e.g. switching resampling off leaves the pose unchanged
+    r_pose, r_glob, r_res, r_perm = _streams(seed, 4)
     weights = _rig(tmesh, sym)
     n = tmesh.n_vertices
     if resample:
@@ -821,3 +886,111 @@ def generate_shape(
     lm_sym = index_of[sym[lm_t]]
     assert (lm >= 0).all() and (lm_sym >= 0).all(), "a landmark was removed"
     return Mesh(v, f, name=name), lm, lm_sym
+
+
+# ----------------------------------------------------------------------------------------
+# The family on disk
+# ----------------------------------------------------------------------------------------
+def default_family_root() -> str:
+    """Where :func:`write_family` puts the default family: ``<cache>/synthetic/family_v<N>``."""
+    return os.path.join(cache_dir(), "synthetic", f"family_v{GENERATOR_VERSION}")
+
+
+def _family_files(names: Sequence[str]) -> List[str]:
+    out = ["train.txt", "test.txt", "test_pairs.txt", os.path.join("template", "template.off"),
+           os.path.join("template", "template.sym.vts"), os.path.join("shapes", "corres", "sampleID.vts")]
+    for nm in names:
+        out += [os.path.join("shapes", nm + ".off"), os.path.join("shapes", "corres", nm + ".vts"),
+                os.path.join("shapes", "corres", nm + ".sym.vts")]
+    return out
+
+
+def _vts_text(idx0: np.ndarray) -> str:
+    return "".join(f"{int(i) + 1}\n" for i in idx0)
+
+
+def write_family(
+    root: Optional[str] = None,
+    n_train: int = 16,
+    n_test: int = 8,
+    seed: int = 0,
+    n_subdiv: int = 2,
+    prefix: str = "synth_",
+    **shape_kwargs,
+) -> str:
+    """Write (or reuse) a synthetic family in the off + corres/*.vts + corres/*.sym.vts layout.
+
+    Shape ``i`` (``<prefix><iii>``, the first ``n_train`` in ``train.txt``, the next ``n_test``
+    in ``test.txt``) is ``generate_shape(template, SeedSequence([seed, i]), **shape_kwargs)``,
+    so a family is a deterministic function of its parameters. ``test_pairs.txt`` lists all
+    ordered pairs of distinct test shapes. Every file is written atomically and
+    ``family.json`` (generator version, parameters, names) last; when ``root`` already holds
+    the same family (complete) it is reused as is. A root holding a different or incomplete
+    synthetic family is rewritten; a non-empty root that holds no ``family.json`` is refused
+    (:class:`DfmError`), so user data is never overwritten.
+
+    Args:
+      root: the dataset root (default :func:`default_family_root`).
+      n_train, n_test: shape counts.
+      seed: the family's seed.
+      n_subdiv: template subdivision level (:func:`generate_template`).
+      prefix: shape name prefix.
+      **shape_kwargs: passed to :func:`generate_shape` (``articulation``, ``resample``, ...).
+
+    Returns:
+      The absolute root path.
+    """
+    root = os.path.abspath(root or default_family_root())
+    n_train, n_test = int(n_train), int(n_test)
+    if n_train < 0 or n_test < 0 or n_train + n_test == 0:
+        raise DfmError(f"write_family: need at least one shape (n_train={n_train}, n_test={n_test})")
+    names = [f"{prefix}{i:03d}" for i in range(n_train + n_test)]
+    params = dict(generator="dfmjax.synthetic", version=GENERATOR_VERSION, seed=int(seed), n_train=n_train,
+                  n_test=n_test, n_subdiv=int(n_subdiv), prefix=prefix,
+                  shape_kwargs={k: shape_kwargs[k] for k in sorted(shape_kwargs)})
+    params = json.loads(json.dumps(params))  # normalise types (tuples, numpy scalars)
+    meta_path = os.path.join(root, "family.json")
+    old = None
+    if os.path.isfile(meta_path):
+        try:
+            with open(meta_path) as fh:
+                old = json.load(fh)
+        except (OSError, ValueError):
+            old = {}
+        if (old.get("params") == params and old.get("complete")
+                and all(os.path.isfile(os.path.join(root, p)) for p in _family_files(names))):
+            return root
+    elif os.path.isdir(root) and os.listdir(root):
+        raise DfmError(f"{root}: not empty and holds no family.json; refusing to write a synthetic family there")
+    if old and old.get("names"):
+        for p in _family_files([n for n in old["names"] if n not in names]):
+            if p.startswith("shapes") and os.path.isfile(os.path.join(root, p)):
+                os.unlink(os.path.join(root, p))
+    # claim the folder first (a concurrent writer of the same family then writes the same files)
+    atomic_write_text(meta_path, json.dumps(dict(params=params, names=names, complete=False), indent=1) + "\n")
+    template = generate_template(n_subdiv)
+    tmesh, sym = template
+    save_off(os.path.join(root, "template", "template.off"), tmesh)
+    atomic_write_text(os.path.join(root, "template", "template.sym.vts"), _vts_text(sym))
+    n_lm = None
+    for i, nm in enumerate(names):
+        mesh, lm, lm_sym = generate_shape(template, np.random.SeedSequence([int(seed), i]), name=nm, **shape_kwargs)
+        validate_mesh(mesh, source=nm)
+        n_lm = len(lm)
+        save_off(os.path.join(root, "shapes", nm + ".off"), mesh)
+        atomic_write_text(os.path.join(root, "shapes", "corres", nm + ".vts"), _vts_text(lm))
+        atomic_write_text(os.path.join(root, "shapes", "corres", nm + ".sym.vts"), _vts_text(lm_sym))
+    if shape_kwargs.get("resample", True):
+        lm_t = template_landmarks(sym, shape_kwargs.get("landmark_frac", 0.5))
+    else:
+        lm_t = np.arange(tmesh.n_vertices)
+    atomic_write_text(os.path.join(root, "shapes", "corres", "sampleID.vts"), _vts_text(lm_t))
+    train, test = names[:n_train], names[n_train:]
+    atomic_write_text(os.path.join(root, "train.txt"), "".join(n + "\n" for n in train))
+    atomic_write_text(os.path.join(root, "test.txt"), "".join(n + "\n" for n in test))
+    atomic_write_text(os.path.join(root, "test_pairs.txt"),
+                      "".join(f"{a}\t{b}\n" for a in test for b in test if a != b))
+    meta = dict(params=params, names=names, complete=True, train=train, test=test, n_landmarks=n_lm,
+                n_template_vertices=tmesh.n_vertices)
+    atomic_write_text(meta_path, json.dumps(meta, indent=1) + "\n")
+    return root

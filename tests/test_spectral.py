@@ -50,7 +50,7 @@ def test_eigenvalues_match_pyfm(faust_root):
     import pyFM.mesh
 
     path = f"{faust_root}/vtx_5k/tr_reg_080.off"
-    ours = laplacian_basis(load_mesh(path), 30, use_cache=False)
+    ours = laplacian_basis(load_mesh(path), 30, use_cache=False, exact_k=True)
     pm = pyFM.mesh.TriMesh.load(path) if hasattr(pyFM.mesh.TriMesh, "load") else pyFM.mesh.TriMesh(path)
     pm.process(k=30, intrinsic=False, verbose=False)
     rel = np.abs(ours.evals[1:] - pm.eigenvalues[1:]) / pm.eigenvalues[1:]

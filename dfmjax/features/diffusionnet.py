@@ -56,6 +56,7 @@ from dfmjax.spectral import laplacian_basis
 __all__ = [
     "DiffusionNetConfig",
     "CPU_CONFIG",
+    "CPU_LARGE_CONFIG",
     "FULL_CONFIG",
     "preprocess",
     "preprocess_points",
@@ -130,8 +131,11 @@ class DiffusionNetConfig:
         return {"xyz": 3, "wks": self.n_wks, "xyz+wks": 3 + self.n_wks}[self.input]
 
 
-# Chosen by benchmarks/bench_backbones.py on the 2-core CPU (see the report there).
-CPU_CONFIG = DiffusionNetConfig(width=64, n_blocks=4, out_dim=128, k_eig=128, mlp_depth=1)
+# Chosen with benchmarks/bench_backbones.py on the shared 2-core CPU: about 33 ms
+# forward+backward per 5k-vertex FAUST_r shape (quiet machine); CPU_LARGE_CONFIG
+# costs about 2-2.5x that.
+CPU_CONFIG = DiffusionNetConfig(width=48, n_blocks=3, out_dim=128, k_eig=64, mlp_depth=1)
+CPU_LARGE_CONFIG = DiffusionNetConfig(width=64, n_blocks=4, out_dim=128, k_eig=128, mlp_depth=1)
 # The published DiffusionNet size for correspondence (GPU-scale).
 FULL_CONFIG = DiffusionNetConfig(width=128, n_blocks=4, out_dim=128, k_eig=128, mlp_depth=2)
 

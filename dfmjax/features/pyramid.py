@@ -30,7 +30,8 @@ neighbours (the width is then the shape's own maximum).
 Array layout of one shape (unpadded, as returned by :func:`build_pyramid`)::
 
     xyz              (p0, 3)  float32  level-0 points (the feature points)
-    vertex_idx       (p0,)    int32    nearest mesh vertex of each level-0 point
+    vertex_idx       (p0,)    int32    nearest mesh vertex of each level-0 point (ties: see
+                                       :func:`nearest_canonical`)
     vertex_to_point  (n,)     int32    nearest level-0 point of each mesh vertex
     points_l         (p_l, 3) float32  level-l points, l = 1..L-1
     neighbors_l      (p_l, h_l)   int32  into level l, shadow = p_l,     l = 0..L-1
@@ -59,6 +60,7 @@ __all__ = [
     "radius_neighbors",
     "neighbor_counts",
     "build_pyramid",
+    "nearest_canonical",
     "pyramid_levels",
     "level_radii",
     "cached_pyramid",
@@ -141,6 +143,25 @@ def radius_neighbors(
     return idx.astype(np.int32)
 
 
+def nearest_canonical(queries: np.ndarray, supports: np.ndarray, k: int = 4) -> np.ndarray:
+    """Index of the nearest support point of each query, ``(q,) int64``, ties broken canonically.
+
+    Exact ties are common (a grid cell holding two vertices has its barycentre
+    half-way between them). Among the supports at the minimal distance (up to
+    a relative 1e-9), the lexicographically smallest by coordinates wins, so
+    the answer does not depend on the order of ``supports``.
+    """
+    s = np.asarray(supports, dtype=np.float64)
+    k = min(k, len(s))
+    d, idx = cKDTree(s).query(np.asarray(queries, dtype=np.float64), k=np.arange(1, k + 1))
+    d, idx = np.asarray(d).reshape(len(d), k), np.asarray(idx).reshape(len(d), k)
+    rank = np.empty(len(s), dtype=np.int64)
+    rank[np.lexsort((s[:, 2], s[:, 1], s[:, 0]))] = np.arange(len(s))
+    tie = d <= d[:, :1] * (1 + 1e-9) + 1e-300
+    r = np.where(tie, rank[idx], np.iinfo(np.int64).max)
+    return idx[np.arange(len(idx)), np.argmin(r, axis=1)]
+
+
 def pyramid_levels(points: np.ndarray, first_dl: float, num_levels: int) -> List[np.ndarray]:
     """The sub-sampled points of every level, ``[(p_0, 3), ..., (p_{L-1}, 3)]`` float64.
 
@@ -199,7 +220,7 @@ def build_pyramid(
         raise DfmError(f"pool_limits has {len(pool_limits)} entries for {L - 1} pooling steps")
     radii = level_radii(first_dl, conv_radius, L)
     out: Dict[str, np.ndarray] = {"xyz": levels[0].astype(np.float32)}
-    out["vertex_idx"] = cKDTree(v).query(levels[0])[1].astype(np.int32)
+    out["vertex_idx"] = nearest_canonical(levels[0], v).astype(np.int32)
     out["vertex_to_point"] = cKDTree(levels[0]).query(v)[1].astype(np.int32)
     for l in range(L):
         if l > 0:

@@ -1,0 +1,143 @@
+"""Six-map solve throughput: jit+vmap over pairs vs a straightforward numpy loop over rows.
+
+Both solve the same problems (SPEC.md step 4: six maps per pair, each row of
+each map one ``k x k`` system) in float32, in the same run; the figure is
+pairs per second and the ratio. Writes ``benchmarks/results/fmap_solve.json``.
+
+    python benchmarks/bench_fmap_solve.py --k 30 --dim 128 --batch 4 --batch 32
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from dfmjax.fmaps import SixMaps, six_fmaps  # noqa: E402
+
+
+def numpy_six_maps(F1, F2, G1, G2, ev_m, ev_n, lam):
+    """Reference: for each of the six maps, a Python loop over rows with np.linalg.solve."""
+
+    def solve(X, Y, es, et):
+        C = np.zeros((Y.shape[0], X.shape[0]), X.dtype)
+        XXt = X @ X.T
+        for i in range(Y.shape[0]):
+            A = XXt + lam * np.diag((et[i] - es) ** 2)
+            C[i] = np.linalg.solve(A, X @ Y[i])
+        return C
+
+    cat = np.concatenate
+    xm, xn = cat([F1, F2], 1), cat([G1, G2], 1)
+    return SixMaps(
+        solve(xm, xn, ev_m, ev_n),
+        solve(xn, xm, ev_n, ev_m),
+        solve(xm, cat([G2, G1], 1), ev_m, ev_n),
+        solve(xn, cat([F2, F1], 1), ev_n, ev_m),
+        solve(xm, cat([F2, F1], 1), ev_m, ev_m),
+        solve(xn, cat([G2, G1], 1), ev_n, ev_n),
+    )
+
+
+def timeit(fn, reps):
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)), float(np.min(ts))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--k", type=int, default=30, help="spectral size")
+    p.add_argument("--dim", type=int, default=128, help="descriptor channels per branch (D)")
+    p.add_argument("--batch", type=int, action="append", help="pairs per batched call (repeatable)")
+    p.add_argument("--reps", type=int, default=7)
+    p.add_argument("--lam", type=float, default=1e-3)
+    p.add_argument("--out", default=os.path.join(REPO, "benchmarks", "results", "fmap_solve.json"))
+    a = p.parse_args(argv)
+    batches = a.batch or [4, 32]
+    rng = np.random.default_rng(0)
+    k, D = a.k, a.dim
+    results = []
+    for B in batches:
+        F1, F2, G1, G2 = [rng.standard_normal((B, k, D)).astype(np.float32) for _ in range(4)]
+        ev_m = np.sort(rng.uniform(0, 60, (B, k)), axis=1).astype(np.float32)
+        ev_n = np.sort(rng.uniform(0, 60, (B, k)), axis=1).astype(np.float32)
+        fn = jax.jit(jax.vmap(six_fmaps, in_axes=(0, 0, 0, 0, 0, 0, None)), static_argnums=6)
+        args = [jnp.asarray(x) for x in (F1, F2, G1, G2, ev_m, ev_n)]
+        t0 = time.perf_counter()
+        out = fn(*args, a.lam)
+        jax.block_until_ready(out)
+        compile_s = time.perf_counter() - t0
+
+        def run_jax():
+            jax.block_until_ready(fn(*args, a.lam))
+
+        def run_np():
+            return [numpy_six_maps(F1[b], F2[b], G1[b], G2[b], ev_m[b], ev_n[b], a.lam) for b in range(B)]
+
+        ref = run_np()
+        err = max(
+            float(np.abs(np.asarray(getattr(out, f))[b] - getattr(ref[b], f)).max() / max(1.0, np.abs(getattr(ref[b], f)).max()))
+            for b in range(B)
+            for f in SixMaps._fields
+        )
+        # Interleave the two so that machine load affects both alike.
+        tj, tn = [], []
+        for _ in range(a.reps):
+            tj.append(timeit(run_jax, 1)[0])
+            tn.append(timeit(run_np, 1)[0])
+        tj_med, tn_med = float(np.median(tj)), float(np.median(tn))
+        row = dict(
+            batch=B,
+            jax_s_per_call=tj_med,
+            numpy_s_per_call=tn_med,
+            jax_pairs_per_s=B / tj_med,
+            numpy_pairs_per_s=B / tn_med,
+            speedup=tn_med / tj_med,
+            jax_compile_s=compile_s,
+            max_rel_diff=err,
+        )
+        results.append(row)
+        print(
+            f"B={B:3d}  jax {B / tj_med:9.1f} pairs/s  numpy-loop {B / tn_med:8.1f} pairs/s  "
+            f"speedup {tn_med / tj_med:6.1f}x  (compile {compile_s:.2f}s, max rel diff {err:.1e})"
+        )
+    res = dict(
+        benchmark="fmap_solve",
+        description="six regularised maps per pair (k x k per-row solves): jit+vmap over pairs vs numpy loop over rows, float32",
+        k=k,
+        descriptor_dim=D,
+        lam=a.lam,
+        results=results,
+        speedup=results[-1]["speedup"],
+        pairs_per_s=results[-1]["jax_pairs_per_s"],
+        command=" ".join([os.path.basename(sys.executable)] + sys.argv),
+        timestamp=datetime.datetime.now().isoformat(timespec="seconds"),
+        jax_version=jax.__version__,
+        machine=dict(platform=platform.platform(), cpus=os.cpu_count(), backend=jax.default_backend()),
+        load_average=os.getloadavg(),
+    )
+    os.makedirs(os.path.dirname(a.out), exist_ok=True)
+    with open(a.out, "w") as f:
+        json.dump(res, f, indent=2)
+    print("wrote", a.out)
+    return res
+
+
+if __name__ == "__main__":
+    main()

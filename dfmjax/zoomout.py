@@ -1,0 +1,255 @@
+"""ZoomOut map refinement (Melzi et al., SIGGRAPH Asia 2019) as a ``lax.scan``.
+
+Starting from ``C_ab`` of size ``(k_b0, k_a0)``, each iteration turns the
+current map into a point map ``p2p_ba`` (nearest neighbours in the spectral
+embedding, :func:`dfmjax.pointmaps.p2p_from_fmap`) and back into a functional
+map with ``step`` more eigenfunctions on each side
+(:func:`dfmjax.pointmaps.fmap_from_p2p`), until both sides reach ``k_end``.
+The returned point map is the one of the final ``(k_end, k_end)`` map. This is
+the same schedule as pyFM's ``zoomout_refine(FM_12, evects1, evects2, nit, step)``
+with ``nit = (k_end - k_start) / step`` (shape 1 = a, shape 2 = b).
+
+Static shapes: inside a scan every array has a fixed width ``w`` and the
+inactive eigenvectors (columns ``>= k`` at the current iteration) are masked to
+zero, which leaves the embedding distances and the fitted maps exactly as with
+truncated bases. To avoid paying for 100 columns while ``k`` is still 30, the
+iterations are split into a few consecutive scans of increasing width (widths
+rounded up to ``width_quantum``); all of them live in ONE jit-compiled
+function, compiled once per (n_a, n_b, k_start, k_end, step).
+``width_quantum=None`` gives a single scan at width ``k_end`` (same result).
+
+Padding: ``mask_a``/``mask_b`` (1 real, 0 padding) let callers bucket vertex
+counts: padded vertices of a are never matched, padded vertices of b do not
+enter the fitted maps (their entries of the returned ``p2p_ba`` are arbitrary).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import List, Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core
+
+__all__ = [
+    "zoomout_schedule",
+    "zoomout",
+    "zoomout_from_p2p",
+    "refine_map",
+    "zoomout_flops",
+]
+
+
+def zoomout_schedule(k_a0: int, k_b0: int, k_end: int, step: int) -> Tuple[List[int], List[int]]:
+    """Active sizes ``(ka[t], kb[t])`` for ``t = 0..nit``: ``min(k0 + t * step, k_end)``."""
+    if step < 1:
+        raise ValueError("step must be >= 1")
+    if max(k_a0, k_b0) > k_end:
+        raise ValueError(f"initial map ({k_b0}, {k_a0}) is larger than k_end={k_end}")
+    nit = -(-(k_end - min(k_a0, k_b0)) // step)
+    ka = [min(k_a0 + t * step, k_end) for t in range(nit + 1)]
+    kb = [min(k_b0 + t * step, k_end) for t in range(nit + 1)]
+    return ka, kb
+
+
+def _segments(ka, kb, k_end, quantum):
+    """Consecutive iterations grouped by static width: list of (width, [t...])."""
+    segs = []
+    for t in range(len(ka) - 1):
+        need = max(ka[t], kb[t], ka[t + 1], kb[t + 1])
+        w = k_end if not quantum else min(k_end, -(-need // quantum) * quantum)
+        if segs and segs[-1][0] == w:
+            segs[-1][1].append(t)
+        else:
+            segs.append((w, [t]))
+    return segs
+
+
+def zoomout_flops(n_a: int, n_b: int, k_a0: int, k_b0: int, k_end: int, step: int) -> float:
+    """Nominal floating-point operations of ZoomOut at the active sizes (no masking waste).
+
+    Per iteration: embedding ``2 n_a k_a k_b``, distances ``2 n_a n_b k_b``,
+    refit ``2 n_b k_b' k_a'``; plus the final point map. Used for roofline figures.
+    """
+    ka, kb = zoomout_schedule(k_a0, k_b0, k_end, step)
+    f = 0.0
+    for t in range(len(ka)):
+        f += 2.0 * n_a * ka[t] * kb[t] + 2.0 * n_a * n_b * kb[t]
+        if t + 1 < len(ka):
+            f += 2.0 * n_b * ka[t + 1] * kb[t + 1]
+    return f
+
+
+@functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum"))
+def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, *, k_end, step, chunk, width_quantum):
+    k_b0, k_a0 = C0.shape
+    ka, kb = zoomout_schedule(k_a0, k_b0, k_end, step)
+    segs = _segments(ka, kb, k_end, width_quantum)
+    f32 = jnp.float32
+
+    phi_a = jnp.asarray(evecs_a[:, :k_end], f32)
+    phi_b = jnp.asarray(evecs_b[:, :k_end], f32)
+    if mask_a is not None:
+        phi_a = jnp.where(jnp.asarray(mask_a)[:, None] > 0, phi_a, 0.0)
+    if mask_b is not None:
+        phi_b = jnp.where(jnp.asarray(mask_b)[:, None] > 0, phi_b, 0.0)
+
+    if mass_b is not None:
+        wb = jnp.asarray(mass_b, f32)
+        if mask_b is not None:
+            wb = jnp.where(jnp.asarray(mask_b) > 0, wb, 0.0)
+        proj_b = phi_b * wb[:, None]  # C = proj_b^T Phi_a[p2p]
+        q_b = r_b = None
+    else:
+        # Nested least squares: Phi_b[:, :k] = Q[:, :k] R[:k, :k] for every k.
+        q_b, r_b = jnp.linalg.qr(phi_b)  # (n_b, k_end), (k_end, k_end)
+        proj_b = None
+
+    def fit(pulled, w, kb_next):
+        """C (w, w) from the pulled-back eigenvectors (n_b, w), rows >= kb_next zero."""
+        rows = lax.broadcasted_iota(jnp.int32, (w, 1), 0) < kb_next  # (w, 1)
+        if proj_b is not None:
+            return jnp.where(rows, proj_b[:, :w].T @ pulled, 0.0)
+        g = jnp.where(rows, q_b[:, :w].T @ pulled, 0.0)
+        active = rows & rows.T
+        r = jnp.where(active, r_b[:w, :w], jnp.eye(w, dtype=f32))
+        return jax.scipy.linalg.solve_triangular(r, g, lower=False)
+
+    def point_map(C, pa, pb, kb_t, w):
+        cols = lax.broadcasted_iota(jnp.int32, (1, w), 1) < kb_t
+        emb_a = pa @ C.T  # (n_a, w): C is zero outside its active block
+        emb_b = jnp.where(cols, pb, 0.0)
+        return nn_core(emb_a, emb_b, mask_a, chunk)
+
+    C = jnp.zeros((k_end, k_end), f32).at[:k_b0, :k_a0].set(jnp.asarray(C0, f32))
+    w_prev = k_end
+    for w, ts in segs:
+        pa, pb = phi_a[:, :w], phi_b[:, :w]
+        Cw = C[:w, :w] if w <= w_prev else jnp.pad(C, ((0, w - w_prev), (0, w - w_prev)))
+        xs = (
+            jnp.asarray([kb[t] for t in ts], jnp.int32),
+            jnp.asarray([ka[t + 1] for t in ts], jnp.int32),
+            jnp.asarray([kb[t + 1] for t in ts], jnp.int32),
+        )
+
+        def body(Cc, x, pa=pa, pb=pb, w=w):
+            kb_t, ka_n, kb_n = x
+            p2p = point_map(Cc, pa, pb, kb_t, w)
+            cols = lax.broadcasted_iota(jnp.int32, (1, w), 1) < ka_n
+            pulled = jnp.where(cols, pa[p2p], 0.0)  # (n_b, w)
+            return fit(pulled, w, kb_n), None
+
+        C, _ = lax.scan(body, Cw, xs)
+        w_prev = w
+    p2p = point_map(C, phi_a, phi_b, k_end, k_end)
+    return C, p2p
+
+
+def zoomout(
+    C_ab,
+    evecs_a,
+    evecs_b,
+    k_end: int = 100,
+    step: int = 1,
+    mass_b=None,
+    mask_a=None,
+    mask_b=None,
+    chunk: int = DEFAULT_CHUNK,
+    width_quantum: Optional[int] = 16,
+):
+    """Refine a functional map a -> b with ZoomOut.
+
+    Args:
+      C_ab: ``(k_b0, k_a0)`` initial map, functions on a -> functions on b
+        (k_start = its shape, typically 30).
+      evecs_a: ``(n_a, K_a)`` eigenvectors of a, ``K_a >= k_end``.
+      evecs_b: ``(n_b, K_b)`` eigenvectors of b, ``K_b >= k_end``.
+      k_end: final size (both sides).
+      step: eigenfunctions added per iteration (both sides).
+      mass_b: optional ``(n_b,)`` vertex areas of b: the map is refitted as
+        ``Phi_b^T M_b Phi_a[p2p]`` (pyFM's ``mesh_zoomout_refine``); without it by
+        least squares (pyFM's ``zoomout_refine`` without ``A2``).
+      mask_a, mask_b: optional ``(n,)`` padding masks (1 real, 0 padding).
+      chunk: nearest-neighbour queries per chunk (bounds memory to ``chunk * n_a``).
+      width_quantum: static width granularity of the scans (None: one scan at k_end).
+
+    Returns:
+      ``(C_ab (k_end, k_end) float32, p2p_ba (n_b,) int32)``: the refined map
+      and the point map b -> a it induces (indices into a).
+    """
+    C_ab = jnp.asarray(C_ab, jnp.float32)
+    if C_ab.ndim != 2:
+        raise ValueError(f"C_ab must be 2-D, got {C_ab.shape}")
+    for name, ev in (("evecs_a", evecs_a), ("evecs_b", evecs_b)):
+        if ev.shape[1] < k_end:
+            raise ValueError(f"{name} has {ev.shape[1]} columns, k_end={k_end} needed")
+    wq = None if not width_quantum else int(width_quantum)
+    return _zoomout_jit(
+        C_ab,
+        jnp.asarray(evecs_a, jnp.float32),
+        jnp.asarray(evecs_b, jnp.float32),
+        None if mass_b is None else jnp.asarray(mass_b, jnp.float32),
+        None if mask_a is None else jnp.asarray(mask_a, jnp.float32),
+        None if mask_b is None else jnp.asarray(mask_b, jnp.float32),
+        k_end=int(k_end),
+        step=int(step),
+        chunk=int(chunk),
+        width_quantum=wq,
+    )
+
+
+def zoomout_from_p2p(p2p_ba, evecs_a, evecs_b, k_start: int = 30, k_end: int = 100, step: int = 1, mass_b=None, **kw):
+    """ZoomOut started from a point map b -> a (converted to a ``(k_start, k_start)`` map first).
+
+    Same arguments as :func:`zoomout` plus ``p2p_ba (n_b,)`` and ``k_start``.
+    Returns ``(C_ab (k_end, k_end), p2p_ba (n_b,))``.
+    """
+    from dfmjax.pointmaps import fmap_from_p2p
+
+    C0 = fmap_from_p2p(
+        jnp.asarray(p2p_ba),
+        jnp.asarray(evecs_a[:, :k_start], jnp.float32),
+        jnp.asarray(evecs_b[:, :k_start], jnp.float32),
+        None if mass_b is None else jnp.asarray(mass_b, jnp.float32),
+        kw.get("mask_b"),
+    )
+    return zoomout(C0, evecs_a, evecs_b, k_end=k_end, step=step, mass_b=mass_b, **kw)
+
+
+def refine_map(C_ab, basis_a, basis_b, k_end: int = 100, step: int = 1, direction: str = "ba", use_mass: bool = True, **kw):
+    """Convenience: ZoomOut with :class:`dfmjax.spectral.Basis` objects, point map in either direction.
+
+    Args:
+      C_ab: ``(k_b0, k_a0)`` map a -> b (e.g. ``SixMaps.direct_mn`` with a = M, b = N,
+        or ``SixMaps.self_m`` with a = b = M).
+      basis_a, basis_b: bases with at least ``k_end`` eigenpairs.
+      direction: ``"ba"`` refines ``C_ab`` and returns ``(C_ab, p2p_ba)``;
+        ``"ab"`` refines the reverse map started from ``C_ab^T`` (the inverse of
+        a map between orthonormal bases when it is orthogonal, i.e. for
+        near-isometries) and returns ``(C_ba, p2p_ab)`` (length n_a, indices into b).
+        When a separately estimated ``C_ba`` is available (e.g. ``SixMaps.direct_nm``),
+        prefer ``refine_map(C_ba, basis_b, basis_a)``.
+      use_mass: refit with the target's vertex areas (pyFM's mesh_zoomout_refine).
+
+    Returns:
+      numpy ``(C (k_end, k_end) float32, p2p int32)`` as described above.
+    """
+    if direction not in ("ba", "ab"):
+        raise ValueError("direction must be 'ba' or 'ab'")
+    C = np.asarray(C_ab)
+    if direction == "ab":
+        C, basis_a, basis_b = C.T, basis_b, basis_a
+    C_out, p2p = zoomout(
+        C,
+        basis_a.evecs,
+        basis_b.evecs,
+        k_end=k_end,
+        step=step,
+        mass_b=basis_b.mass if use_mass else None,
+        **kw,
+    )
+    return np.asarray(C_out), np.asarray(p2p)

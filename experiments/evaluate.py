@@ -1,0 +1,100 @@
+r"""Evaluate a checkpoint on a dataset: direct, symmetric and self-symmetry errors.
+
+Usage:
+  python experiments/evaluate.py --checkpoint benchmarks/checkpoints/faust \
+      --data_root ../shared/data/FAUST_r --pairs test --out results/faust_test.json \
+      [--save_maps results/maps]
+
+Writes the JSON (keys ``raw`` and ``zoomout``, each with mean ``direct``,
+``symmetric``, ``self_symmetry`` errors x100 and ``per_pair`` values, plus
+``n_pairs``, ``checkpoint``, ``data_root``, ``geodesics``) and cumulative
+error-curve PNGs beside it (``<out stem>.<kind>.png``). Every input is checked
+before anything is written, so bad input leaves no partial output.
+"""
+
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from absl import flags
+
+from dfmjax import cli
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("checkpoint", None, "Training workdir (latest step) or its checkpoints/<step> folder. Required.")
+flags.DEFINE_string("data_root", None, "Dataset root in the off + corres/*.vts layout. Required.")
+flags.DEFINE_string("pairs", "test", "'test', 'train', 'all' (all ordered pairs of that split) or a pairs file.")
+flags.DEFINE_string("out", None, "Output JSON path. Required.")
+flags.DEFINE_string("save_maps", None, "Folder for the point maps (refined; unrefined under raw/).")
+flags.DEFINE_enum("geodesics", "exact", ["exact", "dijkstra"], "exact (MMP) or dijkstra (APPROXIMATE, labelled).")
+flags.DEFINE_integer("k_refine", 100, "ZoomOut's final basis size (0: no refinement).")
+flags.DEFINE_integer("zoomout_step", 1, "ZoomOut's basis increment.")
+flags.DEFINE_integer("max_pairs", 0, "Evaluate only the first N pairs (0: all).")
+flags.DEFINE_integer("workers", 1, "Processes for exact geodesic rows.")
+flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
+
+
+def preflight(ds, pairs):
+    """Load every mesh and ground-truth file once, so that errors surface before any output."""
+    for n in sorted({n for p in pairs for n in p}):
+        ds.mesh(n)
+        ds.landmarks(n)
+        ds.sym_landmarks(n)
+
+
+def write_outputs(res, out, title):
+    from dfmjax.cache import atomic_write_text
+    from dfmjax.viz import plot_cumulative_curves
+
+    lm = res.pop("_landmark_errors")
+    stem = os.path.splitext(out)[0]
+    pngs = []
+    for kind in ("direct", "symmetric", "self_symmetry"):
+        curves = {f"{stage}": lm[stage][kind] for stage in lm if len(lm[stage][kind])}
+        if curves:
+            pngs.append(plot_cumulative_curves(curves, f"{stem}.{kind}.png", title=f"{title}: {kind}"))
+    res["curves"] = pngs
+    atomic_write_text(out, json.dumps(res, indent=1))
+    return pngs
+
+
+def main(argv):
+    from dfmjax import cache
+    from dfmjax.datasets import ShapeDataset
+    from dfmjax.errors import DfmError
+    from dfmjax.evaluation import evaluate
+    from dfmjax.inference import Matcher
+
+    if len(argv) > 1:
+        raise DfmError(f"unexpected arguments: {' '.join(argv[1:])}")
+    for f in ("checkpoint", "data_root", "out"):
+        if not getattr(FLAGS, f):
+            raise DfmError(f"--{f} is required")
+    if FLAGS.cache_dir:
+        cache.set_cache_dir(FLAGS.cache_dir)
+    ds = ShapeDataset(FLAGS.data_root)
+    pairs = ds.pairs(FLAGS.pairs)
+    if FLAGS.max_pairs:
+        pairs = pairs[: FLAGS.max_pairs]
+    preflight(ds, pairs)
+    matcher = Matcher.from_checkpoint(FLAGS.checkpoint, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step)
+    res = evaluate(matcher, ds, pairs, geodesics=FLAGS.geodesics, refine=FLAGS.k_refine > 0,
+                   save_maps=FLAGS.save_maps, workers=FLAGS.workers)
+    res["checkpoint"] = os.path.abspath(FLAGS.checkpoint)
+    res["data_root"] = os.path.abspath(FLAGS.data_root)
+    res["pairs"] = FLAGS.pairs
+    res["command"] = " ".join(sys.argv)
+    pngs = write_outputs(res, FLAGS.out, os.path.basename(ds.root))
+    for stage in ("raw", "zoomout"):
+        if stage in res:
+            r = res[stage]
+            fmt = lambda v: "n/a" if v is None else f"{v:.2f}"
+            print(f"{stage:8s} direct {fmt(r['direct'])}  symmetric {fmt(r['symmetric'])}  "
+                  f"self-symmetry {fmt(r['self_symmetry'])}  (x100, {res['geodesics']} geodesics, {res['n_pairs']} pairs)")
+    print(f"wrote {FLAGS.out} and {', '.join(pngs)}")
+
+
+if __name__ == "__main__":
+    cli.run(main)

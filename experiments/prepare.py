@@ -1,0 +1,88 @@
+r"""Pre-compute (and cache) what a dataset needs: eigenbases, and exact geodesics on demand.
+
+Usage:
+  python experiments/prepare.py --data_root ../shared/data/FAUST_r --k 128 --geodesics test --workers 2
+
+Everything lands in the content-keyed cache (--cache_dir, $DFMJAX_CACHE or
+~/.cache/dfmjax), written atomically, so concurrent or interrupted runs are safe
+and a second run is instant.
+"""
+
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from absl import flags
+
+from dfmjax import cli
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("data_root", None, "Dataset root in the off + corres/*.vts layout. Required.")
+flags.DEFINE_integer("k", 128, "Eigenpairs per shape (of the unit-area shape).")
+flags.DEFINE_enum("geodesics", "none", ["none", "test", "train", "all"],
+                  "Which split's exact geodesics to pre-compute (the local matrix of each shape, and the "
+                  "full rows of its ground-truth landmark vertices with --landmark_rows).")
+flags.DEFINE_bool("landmark_rows", False, "Also pre-compute full geodesic rows from every landmark vertex (slow).")
+flags.DEFINE_integer("workers", 1, "Processes (default 1; use the number of cores for a big dataset).")
+flags.DEFINE_string("cache_dir", None, "Cache directory.")
+
+
+def _basis_job(args):
+    root, name, k, cache_dir = args
+    from dfmjax import cache
+    from dfmjax.datasets import ShapeDataset
+
+    if cache_dir:
+        cache.set_cache_dir(cache_dir)
+    ShapeDataset(root).basis(name, k)
+    return name
+
+
+def _geodesic_job(args):
+    root, name, rows, cache_dir = args
+    import numpy as np
+    from dfmjax import cache
+    from dfmjax.datasets import ShapeDataset
+    from dfmjax.geodesic import GeodesicDistances
+
+    if cache_dir:
+        cache.set_cache_dir(cache_dir)
+    ds = ShapeDataset(root)
+    g = GeodesicDistances(ds.mesh(name))
+    g.pairwise(np.zeros(1, int), np.zeros(1, int))  # builds and caches the local matrix
+    if rows:
+        g.rows(np.unique(np.concatenate([ds.landmarks(name), ds.sym_landmarks(name)])))
+    return name
+
+
+def main(argv):
+    from dfmjax import cache
+    from dfmjax.datasets import ShapeDataset
+    from dfmjax.errors import DfmError
+    from dfmjax.parallel import map_with_progress
+
+    if not FLAGS.data_root:
+        raise DfmError("--data_root is required")
+    if FLAGS.cache_dir:
+        cache.set_cache_dir(FLAGS.cache_dir)
+    ds = ShapeDataset(FLAGS.data_root)
+    for n in ds.names:  # validate every mesh first: one clear error, nothing half-done
+        ds.mesh(n)
+    t0 = time.time()
+    cd = cache.cache_dir()
+    map_with_progress(_basis_job, [(ds.root, n, FLAGS.k, cd) for n in ds.names], desc=f"eigenbases k={FLAGS.k}",
+                      workers=FLAGS.workers)
+    t1 = time.time()
+    print(f"bases: {len(ds.names)} shapes in {t1 - t0:.1f} s ({60 * len(ds.names) / max(t1 - t0, 1e-9):.0f} shapes/min)")
+    if FLAGS.geodesics != "none":
+        names = ds.split(FLAGS.geodesics)
+        map_with_progress(_geodesic_job, [(ds.root, n, FLAGS.landmark_rows, cd) for n in names], desc="geodesics",
+                          workers=FLAGS.workers)
+        print(f"geodesics: {len(names)} shapes in {time.time() - t1:.1f} s")
+    print(f"cache: {cd}")
+
+
+if __name__ == "__main__":
+    cli.run(main)
