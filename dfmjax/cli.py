@@ -21,9 +21,10 @@ def fail(message: str, code: int = 2) -> None:
 
 def run(main: Callable) -> None:
     """``absl.app.run(main)``, turning :class:`DfmError` (and a missing file) into one line."""
-    from absl import app
+    from absl import app, logging
 
     def wrapped(argv):
+        logging.set_verbosity(logging.WARNING)  # keep orbax's INFO chatter out of the console
         try:
             return main(argv)
         except DfmError as e:

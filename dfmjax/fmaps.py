@@ -34,6 +34,7 @@ __all__ = [
     "spectral_projection",
     "solve_fmap",
     "solve_fmaps_shared",
+    "spd_solve",
     "SixMaps",
     "six_fmaps",
     "batched_six_fmaps",
@@ -90,6 +91,32 @@ def spectral_projection(feats: jax.Array, evecs: jax.Array, mask: Optional[jax.A
     return pinv @ feats
 
 
+@jax.custom_vjp
+def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Batched solve ``a x = b`` for symmetric positive definite ``a (..., n, n)``, ``b (..., n, r)``.
+
+    Cholesky forward; the backward pass reuses the factor (``b_bar = a^-1 x_bar``,
+    ``a_bar = -b_bar x^T``) instead of differentiating through the factorisation.
+    """
+    return _spd_solve_fwd(a, b)[0]
+
+
+def _spd_solve_fwd(a, b):
+    chol = jnp.linalg.cholesky(a)
+    x = jax.scipy.linalg.cho_solve((chol, True), b)
+    return x, (chol, x)
+
+
+def _spd_solve_bwd(res, x_bar):
+    chol, x = res
+    b_bar = jax.scipy.linalg.cho_solve((chol, True), x_bar)
+    a_bar = -jnp.einsum("...ir,...jr->...ij", b_bar, x)
+    return a_bar, b_bar
+
+
+spd_solve.defvjp(_spd_solve_fwd, _spd_solve_bwd)
+
+
 def _delta_sq(evals_src: jax.Array, evals_tgt: jax.Array) -> jax.Array:
     """``(k_tgt, k_src)`` matrix of ``(mu_tgt_i - mu_src_j)^2``."""
     return jnp.square(evals_tgt[:, None] - evals_src[None, :])
@@ -134,8 +161,7 @@ def solve_fmaps_shared(
         # The systems are symmetric positive definite whenever X has full row
         # rank (X X^T > 0) or lam > 0 with distinct spectra; Cholesky is ~2.5x
         # faster than LU for these batched small solves on CPU.
-        chol = jnp.linalg.cholesky(systems)
-        sol = jax.scipy.linalg.cho_solve((chol, True), b)
+        sol = spd_solve(systems, b)
     elif method == "lu":
         sol = jnp.linalg.solve(systems, b)
     else:

@@ -8,9 +8,9 @@ of SPEC.md. Batching over pairs is ``jax.vmap`` of these by the caller.
 
 A *shape record* (``dict[str, array]``) is the backbone's padded inputs plus
 
-* ``"evecs_pts"``: ``(P, k) float32`` eigenvectors at the feature points
+* ``"fm_evecs"``: ``(P, k) float32`` eigenvectors at the feature points
   (``Phi[vertex_idx]``, zero on padded rows),
-* ``"evals"``: ``(k,) float32`` eigenvalues (unit-area normalised shape).
+* ``"fm_evals"``: ``(k,) float32`` eigenvalues (unit-area normalised shape).
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def _net(cfg: ModelConfig):
 
 
 def _backbone_inputs(record: Dict[str, jax.Array]) -> Dict[str, jax.Array]:
-    return {k: v for k, v in record.items() if k not in ("evecs_pts", "evals")}
+    return {k: v for k, v in record.items() if k not in ("fm_evecs", "fm_evals")}
 
 
 def init_params(key: jax.Array, cfg: ModelConfig, record: Dict[str, np.ndarray]) -> Dict[str, Any]:
@@ -111,7 +111,7 @@ def shape_features(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str, j
 def shape_descriptors(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str, jax.Array]):
     """Spectral descriptors ``(F̂1, F̂2)``, each ``(k, D)``, of one shape."""
     f1, f2 = shape_features(params, cfg, record)
-    ev = record["evecs_pts"][:, : cfg.k]
+    ev = record["fm_evecs"][:, : cfg.k]
     m = record["mask"]
     return spectral_projection(f1, ev, m), spectral_projection(f2, ev, m)
 
@@ -120,7 +120,7 @@ def pair_fmaps(params, cfg: ModelConfig, rec_m, rec_n) -> SixMaps:
     """The six functional maps of a pair (M, N) (SPEC.md table)."""
     F1, F2 = shape_descriptors(params, cfg, rec_m)
     G1, G2 = shape_descriptors(params, cfg, rec_n)
-    return six_fmaps(F1, F2, G1, G2, rec_m["evals"][: cfg.k], rec_n["evals"][: cfg.k], cfg.lam)
+    return six_fmaps(F1, F2, G1, G2, rec_m["fm_evals"][: cfg.k], rec_n["fm_evals"][: cfg.k], cfg.lam)
 
 
 def shape_record(padded_inputs: Dict[str, np.ndarray], evecs: np.ndarray, evals: np.ndarray, k: int) -> Dict[str, np.ndarray]:
@@ -134,7 +134,9 @@ def shape_record(padded_inputs: Dict[str, np.ndarray], evecs: np.ndarray, evals:
     idx = np.asarray(padded_inputs["vertex_idx"], dtype=np.int64)
     mask = np.asarray(padded_inputs["mask"], dtype=np.float32)
     ev = np.asarray(evecs[:, :k], dtype=np.float32)[np.clip(idx, 0, len(evecs) - 1)] * mask[:, None]
-    out = dict(padded_inputs)
-    out["evecs_pts"] = ev
-    out["evals"] = np.asarray(evals[:k], dtype=np.float32)
+    # vertex_to_point (n,) lives on mesh vertices, not feature points: point maps come
+    # from the functional maps on the full eigenbasis, so the network never needs it.
+    out = {k: v for k, v in padded_inputs.items() if k != "vertex_to_point"}
+    out["fm_evecs"] = ev
+    out["fm_evals"] = np.asarray(evals[:k], dtype=np.float32)
     return out

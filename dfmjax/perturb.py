@@ -82,7 +82,7 @@ KINDS: Tuple[str, ...] = ("noise", "shot_noise", "holes", "micro_holes", "local_
 LEVELS: Tuple[int, ...] = (1, 2, 3, 4, 5)
 
 # Strength tables, indexed by level - 1 (unit-area scale; "edge" = mean edge length).
-NOISE_SIGMA = (0.1, 0.2, 0.3, 0.45, 0.6)  # isotropic Gaussian sigma, x edge
+NOISE_SIGMA = (0.08, 0.15, 0.22, 0.3, 0.4)  # isotropic Gaussian sigma, x edge
 SHOT_FRACTION = (0.002, 0.004, 0.007, 0.011, 0.016)  # fraction of vertices spiked
 SHOT_AMPLITUDE = (3.0, 4.0, 5.0, 6.5, 8.0)  # spike height along the normal, x edge
 HOLE_RADIUS = (0.03, 0.045, 0.06, 0.08, 0.10)  # geodesic radius of each hole
@@ -157,9 +157,13 @@ class Perturbed:
 
 def _undirected_edges(faces: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Unique undirected edges ``(E, 2)`` (sorted pairs) and how many faces use each."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    uniq, counts = np.unique(e, axis=0, return_counts=True)
-    return uniq, counts
+    base = int(faces.max()) + 1
+    keys, counts = np.unique(e[:, 0] * base + e[:, 1], return_counts=True)
+    return np.stack([keys // base, keys % base], axis=1), counts
 
 
 def boundary_edges(mesh: Mesh) -> np.ndarray:
@@ -173,7 +177,8 @@ def boundary_edges(mesh: Mesh) -> np.ndarray:
         return np.zeros((0, 2), np.int64)
     half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     key = np.sort(half, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    base = int(f.max()) + 1
+    _, inv, counts = np.unique(key[:, 0] * base + key[:, 1], return_inverse=True, return_counts=True)
     return half[counts[inv.ravel()] == 1]
 
 
@@ -311,41 +316,72 @@ def _closest_on_triangles(p, a, b, c):
     return out
 
 
-def _closest(v, f, q, k_vertices: int = 8, chunk: int = 2048):
-    """Nearest surface points of ``(v, f)`` to queries ``q``: (dist (Q,), point (Q,3), face (Q,)).
+def _closest(v, f, q, chunk: int = 8192):
+    """Exact nearest surface points of ``(v, f)`` to queries ``q``: (dist (Q,), point (Q,3), face (Q,)).
 
-    Candidate triangles are those around the ``k_vertices`` nearest vertices,
-    which finds the true nearest triangle for points near the surface.
+    A first answer from the triangles around the nearest vertex bounds the
+    distance by ``U``; another triangle can only beat it if its centroid is
+    within ``U + rho`` (``rho``: its radius about its centroid). Those come from
+    nearest-centroid queries (ball queries where more may exist), in tiers of
+    triangle size so that a few huge triangles (spikes) do not inflate every query.
     """
     q = np.asarray(q, dtype=np.float64)
+    cen = v[f].mean(axis=1)
+    rho = np.linalg.norm(v[f] - cen[:, None, :], axis=2).max(axis=1)
+    # Tiers of triangles by size (each at most twice its smallest), so that the
+    # search radius of each tier is set by its own largest triangle.
+    edges = float(np.median(rho)) * 1.5 * 2.0 ** np.arange(0, 60)
+    tier_of = np.searchsorted(edges, rho)
+    tiers = []
+    for t in np.unique(tier_of):
+        sel = np.flatnonzero(tier_of == t)
+        tiers.append((sel, cKDTree(cen[sel]), float(rho[sel].max())))
     table = _vertex_face_table(len(v), f)
-    tree = cKDTree(v)
-    k = min(k_vertices, len(v))
+    _, nearest_vertex = cKDTree(v).query(q)
+    tiny = 1e-12 * max(float(np.ptp(v, axis=0).max()), 1e-300)
     dist = np.empty(len(q))
     point = np.empty((len(q), 3))
     face = np.empty(len(q), dtype=np.int64)
     for s in range(0, len(q), chunk):
         qq = q[s : s + chunk]
-        _, nn = tree.query(qq, k=k)
-        nn = nn.reshape(len(qq), -1)
-        cand = table[nn].reshape(len(qq), -1)
-        cand = np.sort(cand, axis=1)  # -1 pads go first; a face shared by several vertices once
-        valid = cand >= 0
-        valid[:, 1:] &= cand[:, 1:] != cand[:, :-1]
-        rows, cols = np.nonzero(valid)
-        fid = cand[rows, cols]
-        tri = f[fid]
+        ring = table[nearest_vertex[s : s + chunk]]
+        rows = [np.repeat(np.arange(len(qq)), ring.shape[1])[ring.ravel() >= 0]]
+        fids = [ring.ravel()[ring.ravel() >= 0]]
+        tri = f[fids[0]]
+        cp = _closest_on_triangles(qq[rows[0]], v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]])
+        bound = np.full(len(qq), np.inf)
+        np.minimum.at(bound, rows[0], np.linalg.norm(cp - qq[rows[0]], axis=1))
+        # Queries already on the surface (distance 0 to a face around their nearest
+        # vertex, e.g. unchanged parts of a cut mesh) need no further search.
+        need = np.flatnonzero(bound > tiny)
+        bound = bound * (1 + 1e-9) + tiny
+        for sel, tree, rmax in tiers:
+            if len(need) == 0:
+                break
+            k = min(32, len(sel))
+            dk, ik = tree.query(qq[need], k=k, distance_upper_bound=float(bound[need].max() + rmax))
+            dk, ik = dk.reshape(len(need), k), ik.reshape(len(need), k)
+            found = ik < len(sel)
+            r = np.repeat(need, k)[found.ravel()]
+            fi = sel[ik[found]]
+            more = need[dk[:, -1] <= bound[need] + rmax] if k < len(sel) else np.zeros(0, np.int64)
+            if len(more):
+                hits = tree.query_ball_point(qq[more], bound[more] + rmax, return_sorted=False)
+                lens = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+                r = np.concatenate([r, np.repeat(more, lens)])
+                fi = np.concatenate([fi, sel[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])]])
+            keep = np.linalg.norm(cen[fi] - qq[r], axis=1) <= bound[r] + rho[fi]
+            rows.append(r[keep])
+            fids.append(fi[keep])
+        rows, fids = np.concatenate(rows), np.concatenate(fids)
+        tri = f[fids]
         cp = _closest_on_triangles(qq[rows], v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]])
         d = np.linalg.norm(cp - qq[rows], axis=1)
-        full = np.full(cand.shape, np.inf)
-        full[rows, cols] = d
-        best = np.argmin(full, axis=1)
-        dist[s : s + chunk] = full[np.arange(len(qq)), best]
-        sel = np.full(cand.shape, -1, dtype=np.int64)
-        sel[rows, cols] = np.arange(len(rows))
-        pick = sel[np.arange(len(qq)), best]
-        point[s : s + chunk] = cp[pick]
-        face[s : s + chunk] = fid[pick]
+        order = np.lexsort((d, rows))  # by query, then distance
+        first = order[np.r_[True, rows[order][1:] != rows[order][:-1]]]
+        dist[s + rows[first]] = d[first]
+        point[s + rows[first]] = cp[first]
+        face[s + rows[first]] = fids[first]
     return dist, point, face
 
 
@@ -480,7 +516,10 @@ def _finish(kind, level, mesh, frame, v_unit, f_unit, v_new, f_new, p2p, landmar
     injective and defines the carrying), else ``{key: (L,) new indices}``.
     """
     name = f"{mesh.name}~{kind}{level}"
-    out = Mesh(frame.from_unit(v_new), f_new, name)
+    if carried is None and v_new is not v_unit and np.array_equal(v_new, v_unit[p2p]):
+        out = Mesh(mesh.vertices[p2p], f_new, name)  # kept vertices: bit-exact input coordinates
+    else:
+        out = Mesh(frame.from_unit(v_new), f_new, name)
     try:
         validate_mesh(out)
     except MeshError as e:
@@ -605,8 +644,8 @@ def cut_holes(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed:
               n_holes: int = 3, radius: Optional[float] = None) -> Perturbed:
     """Remove every vertex within geodesic (edge-graph) distance ``radius`` of a few centres.
 
-    ``n_holes`` centres are drawn pairwise more than ``2.5 * HOLE_RADIUS[-1]``
-    apart, each where a ball of the largest level's radius is a topological disc
+    ``n_holes`` centres are drawn pairwise more than ``2 * (HOLE_RADIUS[-1] + 2
+    edges)`` apart (fewer if no more fit: ``params["centres"]``), each where a ball of the largest level's radius is a topological disc
     (so a hole never cuts a limb off or wraps around a thin part), the same
     centres at every level; ``radius = HOLE_RADIUS[level - 1]`` on the
     unit-area scale. The faces around removed vertices go; landmarks on
@@ -616,7 +655,9 @@ def cut_holes(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed:
     r = HOLE_RADIUS[level - 1] if radius is None else float(radius)
     r_max = max(HOLE_RADIUS[-1], r)
     graph = _edge_graph(v, f)
-    centres = _spread_centres(v, f, graph, rng, int(n_holes), 2.5 * r_max, r_max)
+    # Rims lie within r + one edge of their centre: keep the holes' rims apart.
+    min_dist = 2.0 * (r_max + 2.0 * _mean_edge(v, f))
+    centres = _spread_centres(v, f, graph, rng, int(n_holes), min_dist, r_max)
     if len(centres) == 0:
         raise DfmError(f"holes on {mesh.name}: no vertex whose {r_max:.3g}-ball is a disc")
     d = csgraph.dijkstra(graph, indices=centres, limit=r, min_only=True)
@@ -890,20 +931,27 @@ def _pivot_distances(graph, n_pivots=32) -> np.ndarray:
     return np.asarray(rows)
 
 
-def _shortcut_candidates(v, f, graph, max_gap, min_geodesic, facing_cos=0.5, n_best=8, separation=0.1):
+def _shortcut_candidates(v, f, graph, max_gap, min_geodesic, facing_cos=0.5, n_best=8, separation=0.1,
+                         spacing=0.02):
     """Up to ``n_best`` vertex pairs close in space (< ``max_gap``) but far along the
     surface (> ``min_geodesic``) whose normals face each other, closest first, in
     distinct contact regions (endpoints together more than ``separation`` away
     from an earlier pair's).
 
-    "Far along the surface" is proved with the triangle-inequality lower bound
+    Pairs are searched among one vertex per ``spacing``-voxel. "Far along the
+    surface" is proved with the triangle-inequality lower bound
     ``max_p |d(p, a) - d(p, b)|`` over farthest-point pivots ``p`` (pairs in
     different components count as far); pairs it cannot prove far are skipped.
     """
     nrm = _normals(v, f)
-    pairs = cKDTree(v).query_pairs(max_gap, output_type="ndarray")
+    # One vertex per voxel of side ``spacing`` (the lowest index), so that dense
+    # patches do not flood the pair search.
+    _, keep = np.unique(np.floor(v / spacing).astype(np.int64), axis=0, return_index=True)
+    keep = np.sort(keep)
+    pairs = cKDTree(v[keep]).query_pairs(max_gap, output_type="ndarray")
     if len(pairs) == 0:
         return []
+    pairs = keep[pairs]
     d = v[pairs[:, 1]] - v[pairs[:, 0]]
     e = np.linalg.norm(d, axis=1)
     ok = ((nrm[pairs[:, 0]] * d).sum(1) > facing_cos * e) & ((nrm[pairs[:, 1]] * -d).sum(1) > facing_cos * e)

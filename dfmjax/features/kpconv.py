@@ -77,6 +77,7 @@ __all__ = [
     "UnaryBlock",
     "SimpleBlock",
     "ResnetBottleneckBlock",
+    "NearestUpsample",
     "Backbone",
     "preprocess",
     "sizes",
@@ -199,8 +200,8 @@ class KPConvConfig:
 # Neighbour limits: 0.8 quantile (KPConv's keep_ratio) of the neighbour counts over
 # the 80 FAUST_r training shapes (tr_reg_000..079, vtx_5k), grid step 0.03, radius 2.5
 # steps, from `calibrate` (benchmarks/bench_kpconv.py re-computes and records them).
-_FAUST_NEIGHBOR_LIMITS = (32, 37, 36, 26, 14)
-_FAUST_POOL_LIMITS = (32, 35, 34, 26)
+_FAUST_NEIGHBOR_LIMITS = (32, 38, 37, 24, 16)
+_FAUST_POOL_LIMITS = (31, 35, 36, 24)
 
 #: GeomFmaps-size network: 5 levels, F = 128, D = 128, 15 kernel points.
 PAPER = KPConvConfig(
@@ -212,14 +213,17 @@ PAPER = KPConvConfig(
     out_dim=128,
 )
 
-#: Narrower, shallower network sized for a 2-core CPU (see benchmarks/results/kpconv.json).
+#: Narrower (F = 48), shallower (4 levels) network for a 2-core CPU, same descriptor
+#: size: ~2.0M parameters, one dual-Siamese training step on 4 FAUST_r pairs
+#: (8 shapes x 2 networks, forward + backward) ~2 s on the shared 2-core machine
+#: (benchmarks/results/kpconv.json).
 CPU = KPConvConfig(
     first_subsampling_dl=0.03,
     num_levels=4,
     neighbor_limits=_FAUST_NEIGHBOR_LIMITS[:4],
     pool_limits=_FAUST_POOL_LIMITS[:3],
-    first_features=32,
-    out_dim=64,
+    first_features=48,
+    out_dim=128,
 )
 
 
@@ -310,7 +314,7 @@ def kernel_weights(
     diff = rel[:, :, None, :] - kernel_points[None, None, :, :]  # (Q, H, K, 3)
     sq = jnp.sum(diff * diff, axis=-1)
     dist = jnp.sqrt(jnp.maximum(sq, 1e-20))  # finite gradient at 0
-    w = jnp.maximum(1.0 - dist / extent, 0.0)
+    w = jnp.maximum(1.0 - dist / (1.02 * extent), 0.0)
     return w * valid[:, :, None].astype(w.dtype)
 
 
@@ -376,6 +380,9 @@ def nearest_upsample(features: jax.Array, upsamples: jax.Array) -> jax.Array:
 # --------------------------------------------------------------------------- Flax blocks
 
 
+_HE_UNIFORM = nn.initializers.variance_scaling(2.0, "fan_in", "uniform")
+
+
 class MaskedNorm(nn.Module):
     """Per-shape (instance) normalisation over the real points, or a bias only.
 
@@ -393,7 +400,7 @@ class MaskedNorm(nn.Module):
         if self.kind == "none":
             return x + bias
         scale = self.param("scale", nn.initializers.ones, (C,), jnp.float32)
-        m = mask[:, None].astype(x.dtype)
+        m = jnp.ones_like(mask)[:, None].astype(x.dtype)
         n = jnp.maximum(jnp.sum(m), 1.0)
         mean = jnp.sum(x * m, axis=0) / n
         var = jnp.sum(jnp.square(x - mean) * m, axis=0) / n
@@ -410,7 +417,8 @@ class KPConvLayer(nn.Module):
     def __call__(self, x, weights_qhk, neighbors):
         C = x.shape[-1]
         K = self.num_kernel_points
-        init = nn.initializers.variance_scaling(2.0, "fan_in", "truncated_normal", in_axis=(0, 1), out_axis=2)
+        # He-uniform over the K * C_in inputs (KPConv-PyTorch also draws its kernels uniformly)
+        init = nn.initializers.variance_scaling(2.0, "fan_in", "uniform", in_axis=(0, 1), out_axis=2)
         kernel = self.param("kernel", init, (K, C, self.features), jnp.float32)
         return kpconv_apply(weights_qhk, neighbors, x, kernel)
 
@@ -424,7 +432,7 @@ class UnaryBlock(nn.Module):
 
     @nn.compact
     def __call__(self, x, mask):
-        x = nn.Dense(self.features, use_bias=False, kernel_init=nn.initializers.he_normal())(x)
+        x = nn.Dense(self.features, use_bias=False, kernel_init=_HE_UNIFORM)(x)
         x = MaskedNorm(self.cfg.norm)(x, mask)
         return nn.leaky_relu(x, self.cfg.leaky_slope) if self.activation else x
 
@@ -471,6 +479,18 @@ class ResnetBottleneckBlock(nn.Module):
         if sc.shape[-1] != self.features:
             sc = UnaryBlock(self.features, cfg, activation=False)(sc, mask_q)
         return nn.leaky_relu(h + sc, cfg.leaky_slope)
+
+
+class NearestUpsample(nn.Module):
+    """Nearest up-sampling (no parameters): ``(P_coarse, C) -> (P_fine, C)``.
+
+    ``upsamples``: ``(P_fine,) int32``, each fine point's nearest coarse point
+    (the shadow index ``P_coarse`` gives zeros).
+    """
+
+    @nn.compact
+    def __call__(self, x, upsamples):
+        return nearest_upsample(x, upsamples)
 
 
 def _levels(inputs: Dict[str, jax.Array], L: int):
@@ -529,7 +549,7 @@ class Backbone(nn.Module):
             skips.append(x)
 
         for l in range(L - 2, -1, -1):
-            x = nearest_upsample(x, inputs[f"upsamples_{l}"])
+            x = NearestUpsample(name=f"upsample_{l}")(x, inputs[f"upsamples_{l}"])
             x = jnp.concatenate([x, skips[l]], axis=1)
             last = l == 0
             x = UnaryBlock(

@@ -1,0 +1,182 @@
+"""Peak memory of ZoomOut on two ~45k-vertex meshes (FAUST_r shapes, each triangle split in 9).
+
+The two shapes are refined by edge trisection (every edge cut in three, one
+new vertex per face: 5,000 -> ~45,000 vertices, geometry unchanged), their
+k = 100 bases are computed with :func:`dfmjax.spectral.laplacian_basis` in a
+CHILD process (so the eigensolver's memory is reported separately, and the
+bases land in the on-disk cache), then this process loads them and runs
+:func:`dfmjax.zoomout.zoomout` from the identity map at k_start. Peak resident
+memory comes from ``resource.getrusage`` (``ru_maxrss``: this process, which
+also holds JAX and the bases; children: the eigensolves).
+
+The nearest-neighbour search is chunked, so the peak does not depend on the
+number of iterations; by default the schedule is 30 -> 100 in steps of 10 to
+keep the run short (``--step 1`` runs the full schedule; it takes ~10x longer).
+
+    python benchmarks/bench_zoomout_memory.py
+
+Writes ``benchmarks/results/zoomout_memory.json``. Slow: the two eigensolves
+take minutes the first time (cached afterwards).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import multiprocessing as mp
+import os
+import platform
+import resource
+import sys
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+
+def trisect(vertices: np.ndarray, faces: np.ndarray):
+    """Split every triangle into 9 (edges cut at 1/3 and 2/3, one centre vertex). Conforming, same geometry."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    n = len(v)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    lo, hi = e.min(1), e.max(1)
+    uniq, inv = np.unique(lo * n + hi, return_inverse=True)
+    ulo, uhi = uniq // n, uniq % n
+    m = len(uniq)
+    # Edge point t of edge (lo, hi): index n + 2 * edge + (0 for 1/3 from lo, 1 for 2/3 from lo).
+    p13 = v[ulo] + (v[uhi] - v[ulo]) / 3.0
+    p23 = v[ulo] + 2.0 * (v[uhi] - v[ulo]) / 3.0
+    edge_pts = np.stack([p13, p23], 1).reshape(-1, 3)
+    centres = v[f].mean(1)
+    new_v = np.concatenate([v, edge_pts, centres])
+    nf = len(f)
+    inv = inv.reshape(3, nf).T  # (nf, 3): edge id of (a,b), (b,c), (c,a)
+
+    def pt(u, w, eid, third):
+        """Index of the point at `third`/3 of the way from u to w on edge eid."""
+        from_lo = np.where(u < w, third, 3 - third)  # position measured from the lower index
+        return n + 2 * eid + (from_lo - 1)
+
+    a, b, c = f[:, 0], f[:, 1], f[:, 2]
+    ab1, ab2 = pt(a, b, inv[:, 0], 1), pt(a, b, inv[:, 0], 2)
+    bc1, bc2 = pt(b, c, inv[:, 1], 1), pt(b, c, inv[:, 1], 2)
+    ca1, ca2 = pt(c, a, inv[:, 2], 1), pt(c, a, inv[:, 2], 2)
+    g = n + 2 * m + np.arange(nf)
+    tris = [
+        (a, ab1, ca2), (ab1, ab2, g), (ab1, g, ca2), (ab2, b, bc1), (ab2, bc1, g),
+        (bc1, bc2, g), (bc2, c, ca1), (bc2, ca1, g), (ca1, ca2, g),
+    ]
+    new_f = np.stack([np.stack(t, 1) for t in tris], 1).reshape(-1, 3)
+    return new_v, new_f
+
+
+def _refined_mesh(path: str, name: str):
+    from dfmjax.mesh import Mesh, load_mesh, normalize_area
+
+    m = load_mesh(path)
+    v, f = trisect(m.vertices, m.faces)
+    return normalize_area(Mesh(v, f, name + "_x9"))
+
+
+def _basis_child(args):
+    path, name, k = args
+    from dfmjax.spectral import laplacian_basis
+
+    t0 = time.time()
+    b = laplacian_basis(_refined_mesh(path, name), k)
+    return time.time() - t0, b.evecs.shape[0]
+
+
+def rss_mb(who=resource.RUSAGE_SELF) -> float:
+    return resource.getrusage(who).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data_root", default=os.environ.get("DFMJAX_DATA", os.path.join(REPO, "..", "shared", "data")))
+    p.add_argument("--shapes", nargs=2, default=["tr_reg_080", "tr_reg_081"])
+    p.add_argument("--k_start", type=int, default=30)
+    p.add_argument("--k_end", type=int, default=100)
+    p.add_argument("--step", type=int, default=10)
+    p.add_argument("--chunk", type=int, default=256)
+    p.add_argument("--out", default=os.path.join(REPO, "benchmarks", "results", "zoomout_memory.json"))
+    a = p.parse_args(argv)
+    started = datetime.datetime.now().isoformat(timespec="seconds")
+    t_all = time.time()
+    d = os.path.join(a.data_root, "FAUST_r", "vtx_5k")
+    paths = [os.path.join(d, s + ".off") for s in a.shapes]
+
+    # 1. Eigensolves in a child process (one at a time), cached on disk.
+    t0 = time.time()
+    with mp.get_context("spawn").Pool(1) as pool:
+        child = pool.map(_basis_child, [(pth, s, a.k_end) for pth, s in zip(paths, a.shapes)])
+    basis_s = time.time() - t0
+    child_rss = rss_mb(resource.RUSAGE_CHILDREN)
+    print(f"bases: {[c[1] for c in child]} vertices, {basis_s:.1f}s, child peak RSS {child_rss:.0f} MB", flush=True)
+
+    # 2. This process: JAX + cached bases + ZoomOut.
+    import jax
+    import jax.numpy as jnp
+
+    from dfmjax.spectral import laplacian_basis
+    from dfmjax.zoomout import zoomout, zoomout_flops
+
+    meshes = [_refined_mesh(pth, s) for pth, s in zip(paths, a.shapes)]
+    ba, bb = [laplacian_basis(m, a.k_end) for m in meshes]
+    rss_before = rss_mb()
+    C0 = jnp.eye(a.k_start, dtype=jnp.float32)
+    ea, eb, mb = jnp.asarray(ba.evecs, jnp.float32), jnp.asarray(bb.evecs, jnp.float32), jnp.asarray(bb.mass, jnp.float32)
+    t0 = time.time()
+    C, p2p = zoomout(C0, ea, eb, k_end=a.k_end, step=a.step, mass_b=mb, chunk=a.chunk)
+    p2p.block_until_ready()
+    first_s = time.time() - t0
+    t0 = time.time()
+    C, p2p = zoomout(C0, ea, eb, k_end=a.k_end, step=a.step, mass_b=mb, chunk=a.chunk)
+    p2p.block_until_ready()
+    run_s = time.time() - t0
+    peak = rss_mb()
+    n_a, n_b = ba.evecs.shape[0], bb.evecs.shape[0]
+    flops = zoomout_flops(n_a, n_b, a.k_start, a.k_start, a.k_end, a.step)
+    # Sanity: the refined self-consistent map is a valid index array.
+    p2p = np.asarray(p2p)
+    assert p2p.shape == (n_b,) and p2p.min() >= 0 and p2p.max() < n_a
+    res = dict(
+        benchmark="zoomout_memory",
+        description="ZoomOut between two FAUST_r shapes refined 1->9 per triangle; peak RSS of the ZoomOut process",
+        n_vertices=[int(n_a), int(n_b)],
+        peak_rss_mb=peak,
+        peak_rss_gb=peak / 1024.0,
+        rss_before_zoomout_mb=rss_before,
+        target_gb=4.0,
+        under_target=bool(peak / 1024.0 < 4.0),
+        eigensolve_child_peak_rss_mb=child_rss,
+        eigensolve_s=basis_s,
+        eigensolve_s_per_shape=[c[0] for c in child],
+        zoomout_first_call_s=first_s,
+        zoomout_s=run_s,
+        zoomout_gflops=flops / run_s / 1e9,
+        settings=dict(k_start=a.k_start, k_end=a.k_end, step=a.step, chunk=a.chunk, shapes=a.shapes),
+        command=" ".join([os.path.basename(sys.executable)] + sys.argv),
+        started=started,
+        finished=datetime.datetime.now().isoformat(timespec="seconds"),
+        wall_s=time.time() - t_all,
+        jax_version=jax.__version__,
+        machine=dict(platform=platform.platform(), cpus=os.cpu_count(), backend=jax.default_backend()),
+    )
+    print(
+        f"ZoomOut {n_a} x {n_b}, {a.k_start}->{a.k_end} step {a.step}: first call {first_s:.1f}s, run {run_s:.1f}s; "
+        f"peak RSS {peak:.0f} MB (before ZoomOut {rss_before:.0f} MB); eigensolve child peak {child_rss:.0f} MB"
+    )
+    os.makedirs(os.path.dirname(a.out), exist_ok=True)
+    with open(a.out, "w") as f:
+        json.dump(res, f, indent=2)
+    print("wrote", a.out)
+    return res
+
+
+if __name__ == "__main__":
+    main()
