@@ -39,6 +39,8 @@ def evaluate(
     save_maps: Optional[str] = None,
     progress: bool = True,
     workers: int = 1,
+    devices: Optional[Sequence] = None,
+    shard_processes: bool = False,
 ) -> Dict:
     """Evaluate ``matcher`` (a :class:`dfmjax.inference.Matcher`) on ``pairs`` of ``dataset``.
 
@@ -47,13 +49,33 @@ def evaluate(
     and ``per_pair`` / ``per_shape`` values, plus ``n_pairs``, ``geodesics``,
     ``wall_time_s`` and ``_landmark_errors`` (per-landmark normalised errors, for
     curves; drop before writing JSON).
+
+    Scaling out (:mod:`dfmjax.distributed`); the result is the same either way, in the
+    same order, bit for bit (only ``wall_time_s`` differs):
+
+    Args:
+      devices: match the pairs on these local devices concurrently (one thread per device,
+        :func:`~dfmjax.distributed.map_over_devices`); default: the default device.
+      shard_processes: in a multi-process run (``jax.distributed``), process ``p`` scores the
+        pairs whose target shape it owns (:func:`~dfmjax.distributed.owner_of_targets`, so it
+        computes only its targets' geodesics) and every process gets the gathered result;
+        only process 0 writes ``save_maps``. Every process must call ``evaluate`` alike.
     """
+    import jax
     from tqdm import tqdm
 
+    from dfmjax import distributed as dist
+
     t0 = time.time()
+    pairs = [tuple(p) for p in pairs]
     names = sorted({n for p in pairs for n in p})
+    n_parts, part = (jax.process_count(), jax.process_index()) if shard_processes else (1, 0)
+    owner = dist.owner_of_targets(names, n_parts)
+    my_pairs = [i for i, (_, b) in enumerate(pairs) if owner[b] == part]
+    my_shapes = [n for n in names if owner[n] == part and dataset.has_symmetry(n)]
+    my_names = sorted({n for i in my_pairs for n in pairs[i]} | set(my_shapes))
     prepared, desc = {}, {}
-    for n in tqdm(names, desc="descriptors", disable=not progress, file=sys.stderr):
+    for n in tqdm(my_names, desc="descriptors", disable=not progress, file=sys.stderr):
         prepared[n] = matcher.prepare(dataset.mesh(n))
         desc[n] = matcher.descriptors(prepared[n])
     geo = {}
@@ -64,46 +86,58 @@ def evaluate(
         return geo[n]
 
     stages = ["raw"] + (["zoomout"] if refine else [])
+    pair_kinds = (("direct", "direct_ab"), ("symmetric", "symmetric_ab"))
+    self_kinds = (("self_symmetry", "self_a"),)
+    jobs = [(pairs[i][0], pairs[i][1], pair_kinds) for i in my_pairs] + [(n, n, self_kinds) for n in my_shapes]
+
+    def match(job):
+        a, b, kinds = job
+        return matcher.match_prepared(prepared[a], prepared[b], which=tuple(w for _, w in kinds), refine=refine,
+                                      desc_a=desc[a], desc_b=desc[b])
+
+    results = (match(j) for j in jobs) if devices is None else dist.map_over_devices(match, jobs, devices)
+    # records[j][stage][kind] = (per-landmark errors, point map or None)
+    records = []
+    bar = tqdm(zip(jobs, results), total=len(jobs), desc="pairs", disable=not progress, file=sys.stderr)
+    for (a, b, kinds), r in bar:
+        rec = {}
+        for stage, maps in (("raw", r.raw), ("zoomout", r.refined)):
+            if stage in stages:
+                rec[stage] = {kind: (landmark_errors(maps[w], dataset.ground_truth(a, b, kind), geo_of(b)),
+                                     maps[w] if save_maps else None) for kind, w in kinds}
+        records.append(rec)
+    parts = dist.gather_objects((my_pairs, my_shapes, records)) if n_parts > 1 else [(my_pairs, my_shapes, records)]
+    pair_rec, shape_rec = {}, {}
+    for mp, ms, recs in parts:
+        pair_rec.update(zip(mp, recs[: len(mp)]))
+        shape_rec.update(zip(ms, recs[len(mp):]))
+
+    # assembly, in the order of ``pairs`` and of the sorted shape names
     out = {s: {"per_pair": [], "per_shape": []} for s in stages}
     lm_err = {s: {"direct": [], "symmetric": [], "self_symmetry": []} for s in stages}
-    if save_maps:
+    write = bool(save_maps) and (not shard_processes or jax.process_index() == 0)
+    if write:
         os.makedirs(os.path.join(save_maps, "raw"), exist_ok=True)
 
-    def record_map(stage, kind, p2p, a, b, row):
-        e = landmark_errors(p2p, dataset.ground_truth(a, b, kind), geo_of(b))
-        lm_err[stage][kind].append(e)
-        row[kind] = float(100 * e.mean())
+    def emit(stage, rec, row, stem):
+        for kind, (e, p2p) in rec[stage].items():
+            lm_err[stage][kind].append(e)
+            row[kind] = float(100 * e.mean())
+            if write:
+                d = os.path.join(save_maps, "raw") if stage == "raw" else save_maps
+                save_point_map(os.path.join(d, f"{stem}.{kind}.txt"), p2p)
 
-    bar = tqdm(pairs, desc="pairs", disable=not progress, file=sys.stderr)
-    for a, b in bar:
-        r = matcher.match_prepared(prepared[a], prepared[b], which=("direct_ab", "symmetric_ab"), refine=refine,
-                                   desc_a=desc[a], desc_b=desc[b])
-        for stage, maps in (("raw", r.raw), ("zoomout", r.refined)):
-            if stage not in out:
-                continue
+    for i, (a, b) in enumerate(pairs):
+        for stage in stages:
             row = {"source": a, "target": b}
-            record_map(stage, "direct", maps["direct_ab"], a, b, row)
-            record_map(stage, "symmetric", maps["symmetric_ab"], a, b, row)
+            emit(stage, pair_rec[i], row, f"{a}__{b}")
             out[stage]["per_pair"].append(row)
-            if save_maps:
-                d = os.path.join(save_maps, "raw") if stage == "raw" else save_maps
-                save_point_map(os.path.join(d, f"{a}__{b}.direct.txt"), maps["direct_ab"])
-                save_point_map(os.path.join(d, f"{a}__{b}.symmetric.txt"), maps["symmetric_ab"])
-        if progress:
-            bar.set_postfix(direct=f"{np.mean([p['direct'] for p in out[stages[-1]]['per_pair']]):.2f}")
-    for n in tqdm(names, desc="self-symmetry", disable=not progress, file=sys.stderr):
-        if not dataset.has_symmetry(n):
-            continue
-        r = matcher.match_prepared(prepared[n], prepared[n], which=("self_a",), refine=refine, desc_a=desc[n], desc_b=desc[n])
-        for stage, maps in (("raw", r.raw), ("zoomout", r.refined)):
-            if stage not in out:
-                continue
-            row = {"shape": n}
-            record_map(stage, "self_symmetry", maps["self_a"], n, n, row)
-            out[stage]["per_shape"].append(row)
-            if save_maps:
-                d = os.path.join(save_maps, "raw") if stage == "raw" else save_maps
-                save_point_map(os.path.join(d, f"{n}.self_symmetry.txt"), maps["self_a"])
+    for n in names:
+        if n in shape_rec:
+            for stage in stages:
+                row = {"shape": n}
+                emit(stage, shape_rec[n], row, n)
+                out[stage]["per_shape"].append(row)
     for stage in stages:
         pp, ps = out[stage]["per_pair"], out[stage]["per_shape"]
         out[stage]["direct"] = float(np.mean([p["direct"] for p in pp])) if pp else None

@@ -96,7 +96,8 @@ def init_params(key: jax.Array, cfg: ModelConfig, record: Dict[str, np.ndarray])
     k1, k2 = jax.random.split(key)
     net = _net(cfg)
     x = jax.tree_util.tree_map(jnp.asarray, _backbone_inputs(record))
-    return {"feat1": net.init(k1, x)["params"], "feat2": net.init(k2, x)["params"]}
+    init = jax.jit(net.init)  # compiled: eager Flax init is very slow on CPU
+    return {"feat1": init(k1, x)["params"], "feat2": init(k2, x)["params"]}
 
 
 def shape_features(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str, jax.Array]):

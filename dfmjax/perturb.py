@@ -28,10 +28,10 @@ landmark files stays paired by selecting the same rows on the other shape
 All parameters are expressed on the unit-area scale of the input (the mesh is
 centred and scaled to total area 1 internally, then mapped back), so the same
 level means the same strength on a FAUST human (area ~0.55) and on a TOSCA horse
-(area ~7e4). ``distortion`` is measured on that scale: the root-mean-square
-two-sided distance between the input and output surfaces (area-weighted over
-vertices and face centroids of each surface, to the nearest point of the other
-surface), in units of ``sqrt(input area)``. It is extrinsic: a topological
+(area ~7e4). ``distortion`` is measured on that scale: the mean two-sided
+distance between the input and output surfaces (area-weighted over vertices and
+face centroids of each surface, to the nearest point of the other surface; see
+:func:`surface_deviation`), in units of ``sqrt(input area)``. It is extrinsic: a topological
 shortcut changes geodesics a lot but the surface only a little.
 
 Every output passes :func:`dfmjax.mesh.validate_mesh` (no degenerate faces, no
@@ -54,6 +54,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
+from dfmjax.cache import cached_arrays, content_key
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, MeshError, connected_components, face_areas, validate_mesh
 
@@ -62,6 +63,7 @@ __all__ = [
     "LEVELS",
     "Perturbed",
     "perturb",
+    "perturb_cached",
     "add_noise",
     "add_shot_noise",
     "cut_holes",
@@ -110,8 +112,8 @@ class Perturbed:
       landmarks: ``{key: (K_key,) int64}`` carried landmarks of the kept rows,
         0-based indices into ``mesh``'s vertices.
       kept: ``{key: (L_key,) bool}`` which input rows survived (``K_key = kept.sum()``).
-      distortion: RMS two-sided surface distance to the input, in units of
-        ``sqrt(input area)`` (see the module docstring).
+      distortion: mean two-sided surface distance to the input, in units of
+        ``sqrt(input area)`` (see :func:`surface_deviation`).
       p2p_to_input: ``(n_new,) int64`` point map from the perturbed mesh to the
         input mesh: for each new vertex the input vertex it came from (noise,
         holes, shortcut) or the input vertex nearest to it on the input surface
@@ -143,6 +145,42 @@ class Perturbed:
         out = np.full(self.kept[key].shape, fill, dtype=np.int64)
         out[self.kept[key]] = self.landmarks[key]
         return out
+
+    def to_arrays(self) -> Dict[str, np.ndarray]:
+        """A flat ``{name: array}`` form (for ``.npz`` files and :func:`dfmjax.cache.cached_arrays`)."""
+        out = {
+            "vertices": self.mesh.vertices,
+            "faces": self.mesh.faces,
+            "name": np.array(self.mesh.name),
+            "distortion": np.array(self.distortion),
+            "p2p_to_input": self.p2p_to_input,
+            "kind": np.array(self.kind),
+            "level": np.array(self.level),
+        }
+        for k in self.landmarks:
+            out[f"landmarks/{k}"] = self.landmarks[k]
+            out[f"kept/{k}"] = self.kept[k]
+        for k, v in self.params.items():
+            out[f"params/{k}"] = np.asarray(v)
+        return out
+
+    @staticmethod
+    def from_arrays(arrays: Mapping[str, np.ndarray]) -> "Perturbed":
+        """Inverse of :meth:`to_arrays` (parameters come back as arrays/0-d arrays)."""
+        def sub(prefix):
+            return {k[len(prefix):]: arrays[k] for k in arrays if k.startswith(prefix)}
+
+        params = {k: (v.item() if np.ndim(v) == 0 else v) for k, v in sub("params/").items()}
+        return Perturbed(
+            Mesh(arrays["vertices"], arrays["faces"], str(arrays["name"])),
+            sub("landmarks/"),
+            sub("kept/"),
+            float(arrays["distortion"]),
+            arrays["p2p_to_input"],
+            str(arrays["kind"]),
+            int(arrays["level"]),
+            params,
+        )
 
     def __repr__(self) -> str:
         kept = {k: f"{int(v.sum())}/{v.size}" for k, v in self.kept.items()}
@@ -415,14 +453,16 @@ def _deviation(va, fa, vb, fb) -> float:
     pb, wb = _samples(vb, fb)
     dab, _, _ = _closest(vb, fb, pa)
     dba, _, _ = _closest(va, fa, pb)
-    return float(np.sqrt(0.5 * (np.sum(wa * dab**2) + np.sum(wb * dba**2))))
+    return float(0.5 * (np.sum(wa * dab) + np.sum(wb * dba)))
 
 
 def surface_deviation(a: Mesh, b: Mesh) -> float:
-    """RMS two-sided surface distance between meshes ``a`` and ``b`` (in their units).
+    """Mean two-sided surface distance (a Chamfer distance) between ``a`` and ``b``, in their units.
 
-    ``sqrt((E_a[d(x, b)^2] + E_b[d(y, a)^2]) / 2)``, expectations area-weighted
-    over each mesh's vertices and face centroids.
+    ``(E_a[d(x, b)] + E_b[d(y, a)]) / 2``: expectations area-weighted over each
+    mesh's vertices and face centroids, ``d`` the exact distance to the nearest
+    point of the other surface. (The mean, not the RMS: a few outlying points,
+    e.g. a collapsed ear tip, must not dominate it.)
     """
     return _deviation(a.vertices, a.faces, b.vertices, b.faces)
 
@@ -857,8 +897,9 @@ def resample(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: 
     ``removed = SAMPLING_REMOVED[level - 1]`` of the vertices go by random
     (short-edge-biased, link-condition-checked) edge collapses to the midpoint;
     then Delaunay edge flips, and ``relax_iters`` rounds of tangential Laplacian
-    relaxation, each followed by projection onto the input surface, so no output
-    vertex sits on an input vertex. Each landmark goes to the nearest point of the
+    relaxation, each followed by projection onto the input surface, so the
+    output vertices lie on the input surface but (in general) on none of its
+    vertices. Each landmark goes to the nearest point of the
     new surface, then to the nearest vertex of that face; all landmarks are kept.
     ``p2p_to_input`` maps each new vertex to the nearest input vertex (the same
     nearest-point rule on the input surface).
@@ -1027,15 +1068,23 @@ def _zipper(loop_a, loop_b, v, axis):
 
 
 def add_shortcut(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
-                 radius: Optional[float] = None, max_gap: float = 0.12, min_geodesic: float = 0.35) -> Perturbed:
+                 radius: Optional[float] = None, max_gap: float = 0.15, min_geodesic: float = 0.35) -> Perturbed:
     """Glue two nearby surface regions with a tube (a topological shortcut, genus + 1).
 
     Finds two vertices closer than ``max_gap`` in space but farther than
     ``min_geodesic`` along the surface, whose normals face each other (e.g. a
     hand near a thigh), removes a geodesic disc of radius
     ``SHORTCUT_RADIUS[level - 1]`` around each (unit-area scale) and bridges the
-    two rims with one strip of triangles. The Euler characteristic drops by 2;
-    no vertex is added, landmarks in the discs are dropped.
+    two rims with one strip of triangles (orientation kept, so the mesh stays an
+    oriented manifold). The Euler characteristic drops by 2; no vertex is added,
+    landmarks in the discs are dropped. Candidate pairs come from distinct
+    contact regions; the pair is drawn (seeded) among the three closest regions
+    and is the same at every level (it must work at the largest radius), so
+    levels differ only by the size of the glued discs. ``params["pair"]``,
+    ``params["gap_unit"]`` record where and how wide the bridge is.
+
+    The tube is straight and is not checked against intersecting other parts
+    of the surface (the facing-normals rule makes that unlikely).
 
     Raises:
       DfmError: no such pair of regions (e.g. a convex shape), or the cut discs
@@ -1053,8 +1102,10 @@ def add_shortcut(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, se
             f"that are more than {min_geodesic} apart along the surface"
         )
     reasons = []
-    # The same pair at every level: the first one (in seeded order) that works at the largest radius.
-    for k in rng.permutation(len(candidates)):
+    # The same pair at every level: the first one that works at the largest radius, trying the
+    # three closest regions in a seeded random order, then the others from the closest.
+    head = min(3, len(candidates))
+    for k in np.concatenate([rng.permutation(head), np.arange(head, len(candidates))]):
         a, b = candidates[k]
         try:
             for c in (a, b):
@@ -1121,3 +1172,30 @@ def perturb(mesh: Mesh, landmarks: Mapping[str, np.ndarray], kind: str, level: i
         if "unexpected keyword" in str(e):
             raise DfmError(f"perturbation {kind!r}: {e}") from None
         raise
+
+
+_CACHE_VERSION = 1  # bump when a perturbation's output changes
+
+
+def _seed_key(seed: SeedLike):
+    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+    return [str(ss.entropy), list(map(int, ss.spawn_key))]
+
+
+def perturb_cached(mesh: Mesh, landmarks: Mapping[str, np.ndarray], kind: str, level: int, seed: SeedLike,
+                   use_cache: bool = True, **params) -> Perturbed:
+    """:func:`perturb`, cached on disk under ``<cache>/perturb/`` keyed by the mesh
+    content, the landmarks, kind, level, seed and parameters. Rejections
+    (:class:`DfmError`) are not cached."""
+    if isinstance(seed, np.random.Generator):
+        _rng(seed)  # raises the same error as perturb
+    keys = sorted(landmarks)
+    key = content_key(
+        np.asarray(mesh.vertices), np.asarray(mesh.faces), *[np.asarray(landmarks[k], dtype=np.int64) for k in keys],
+        landmark_keys=keys, kind=kind, level=int(level) if isinstance(level, (int, np.integer)) else repr(level),
+        seed=_seed_key(seed), params=params, version=_CACHE_VERSION, name=mesh.name,
+    )
+    arrays = cached_arrays(
+        "perturb", key, lambda: perturb(mesh, landmarks, kind, level, seed, **params).to_arrays(), use_cache
+    )
+    return Perturbed.from_arrays(arrays)

@@ -26,21 +26,39 @@ from dfmjax.fmaps import projection_matrix
 
 __all__ = ["DEFAULT_CHUNK", "nn_query", "p2p_from_fmap", "fmap_from_p2p", "nn_core"]
 
-#: Queries per chunk: a chunk holds a ``(chunk, n)`` float32 distance block
-#: (256 x 5,000 x 4 B = 5 MB, 256 x 50,000 x 4 B = 51 MB).
-DEFAULT_CHUNK = 256
+#: Queries per chunk: a chunk holds an ``(n, chunk)`` float32 distance block
+#: (128 x 5,000 x 4 B = 2.6 MB, 128 x 50,000 x 4 B = 26 MB).
+DEFAULT_CHUNK = 128
 
 
-def _first_argmin_rows(d: jax.Array) -> jax.Array:
-    """Index of the first minimum of each row of ``d (c, n)``, int32.
+#: Rows of ``x`` per block of the two-level argmin (see :func:`_first_argmin_cols`).
+_BLOCK = 32
 
-    Same result as ``jnp.argmin(d, axis=1)`` (first index on ties) but built from
-    two plain min-reductions, which XLA:CPU vectorises (its variadic argmin
-    reduction is about twice slower here).
+
+def _first_min_index(v: jax.Array, axis: int) -> jax.Array:
+    """Index of the first minimum along ``axis`` (small arrays only), int32."""
+    m = jnp.min(v, axis=axis, keepdims=True)
+    iota = lax.broadcasted_iota(jnp.int32, v.shape, axis)
+    return jnp.min(jnp.where(v <= m, iota, jnp.int32(v.shape[axis])), axis=axis)
+
+
+def _first_argmin_cols(d: jax.Array, block: int = _BLOCK) -> jax.Array:
+    """``jnp.argmin(d, axis=0)`` (first index on ties) for ``d (n, c)``, ``n % block == 0``.
+
+    Two levels, so that the full ``(n, c)`` block is read ONCE, by a plain
+    min-reduction (which XLA:CPU hands to a vectorised library kernel): block
+    minima ``(n / block, c)``; the first block holding the overall minimum; the
+    first minimum inside that block (a ``(block, c)`` gather). The first block
+    attaining the minimum contains its first occurrence, so ties resolve exactly
+    as ``argmin``. (XLA:CPU's variadic argmin reduction, or a second masked
+    pass over ``d``, cost about as much as the distance product itself here.)
     """
-    m = jnp.min(d, axis=1, keepdims=True)
-    iota = lax.broadcasted_iota(jnp.int32, d.shape, 1)
-    return jnp.min(jnp.where(d <= m, iota, jnp.int32(d.shape[1])), axis=1)
+    n, c = d.shape
+    nb = n // block
+    block_min = lax.reduce_window(d, jnp.inf, lax.min, (block, 1), (block, 1), "VALID")  # (nb, c)
+    best_block = _first_min_index(block_min, 0)  # (c,)
+    inside = jnp.take_along_axis(d.reshape(nb, block, c), best_block[None, None, :], axis=0)[0]  # (block, c)
+    return best_block * block + _first_min_index(inside, 0)
 
 
 def nn_core(x: jax.Array, y: jax.Array, x_mask: Optional[jax.Array] = None, chunk: int = DEFAULT_CHUNK) -> jax.Array:
@@ -51,14 +69,20 @@ def nn_core(x: jax.Array, y: jax.Array, x_mask: Optional[jax.Array] = None, chun
     m = y.shape[0]
     if y.shape[1] != d:
         raise ValueError(f"x has {d} columns, y has {y.shape[1]}")
-    xx = jnp.sum(x * x, axis=1)
     if x_mask is not None:
         keep = jnp.asarray(x_mask) > 0
         x = jnp.where(keep[:, None], x, 0.0)
         xx = jnp.where(keep, jnp.sum(x * x, axis=1), jnp.inf)
+    else:
+        xx = jnp.sum(x * x, axis=1)
+    # Pad the reference rows to a multiple of the argmin block (padding: +inf).
+    n_pad = -(-n // _BLOCK) * _BLOCK
+    if n_pad != n:
+        x = jnp.concatenate([x, jnp.zeros((n_pad - n, d), jnp.float32)], axis=0)
+        xx = jnp.concatenate([xx, jnp.full((n_pad - n,), jnp.inf, jnp.float32)])
     # Squared distance up to the per-query constant ||y||^2, as ONE product:
-    # [x, ||x||^2] . [-2 y, 1] = ||x||^2 - 2 x.y  (masked rows of x: +inf).
-    xa_t = jnp.concatenate([x, xx[:, None]], axis=1).T  # (d + 1, n)
+    # [x, ||x||^2] . [-2 y, 1] = ||x||^2 - 2 x.y  (masked / padded rows of x: +inf).
+    xa = jnp.concatenate([x, xx[:, None]], axis=1)  # (n_pad, d + 1)
     ya = jnp.concatenate([-2.0 * y, jnp.ones((m, 1), jnp.float32)], axis=1)  # (m, d + 1)
     c = int(max(1, min(chunk, m)))
     n_chunks = -(-m // c)
@@ -68,10 +92,10 @@ def nn_core(x: jax.Array, y: jax.Array, x_mask: Optional[jax.Array] = None, chun
     blocks = ya.reshape(n_chunks, c, d + 1)
 
     def one_chunk(yb):
-        return _first_argmin_rows(yb @ xa_t)  # (c,)
+        return _first_argmin_cols(xa @ yb.T)  # (n_pad, c) -> (c,)
 
     idx = lax.map(one_chunk, blocks).reshape(-1)
-    return idx[:m]
+    return jnp.minimum(idx[:m], n - 1)
 
 
 @functools.partial(jax.jit, static_argnames=("chunk",))

@@ -31,7 +31,7 @@ from dfmjax.fmaps import SixMaps
 from dfmjax.losses import batched_spectral_loss
 from dfmjax.model import ModelConfig, init_params, pair_fmaps
 
-__all__ = ["TrainConfig", "gt_six_maps", "make_optimizer", "make_train_step", "sample_pairs", "train"]
+__all__ = ["TrainConfig", "gt_six_maps", "make_optimizer", "make_train_step", "train_step_fn", "sample_pairs", "train"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,8 +136,8 @@ def make_loss_fn(cfg: TrainConfig) -> Callable:
     return loss_fn
 
 
-def make_train_step(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
-    """A jit-compiled step ``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss)``.
+def train_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
+    """The (not yet compiled) step ``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss)``.
 
     ``lm`` is the tuple ``(lm_m, sym_m, lm_n, sym_n)`` of ``(B, L, k)`` landmark eigenvectors.
     """
@@ -149,12 +149,23 @@ def make_train_step(cfg: TrainConfig, optimizer: optax.GradientTransformation) -
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss
 
-    return jax.jit(step)
+    return step
 
 
-def batch_for_step(bank: ShapeBank, cfg: TrainConfig, step: int):
-    """The host arrays of one step: records of M and N and landmark eigenvectors."""
+def make_train_step(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
+    """:func:`train_step_fn`, jit-compiled (one device; see
+    :func:`dfmjax.distributed.make_sharded_train_step` for a mesh)."""
+    return jax.jit(train_step_fn(cfg, optimizer))
+
+
+def batch_for_step(bank: ShapeBank, cfg: TrainConfig, step: int, rows: Optional[slice] = None):
+    """The host arrays of one step: records of M and N and landmark eigenvectors.
+
+    ``rows``: only these pairs of the step's batch (a process's share in a multi-process run).
+    """
     idx = sample_pairs(len(bank.names), cfg.batch_pairs, cfg.seed, step)
+    if rows is not None:
+        idx = idx[rows]
     rec_m, rec_n = bank.take(idx[:, 0]), bank.take(idx[:, 1])
     lm = (bank.lm_evecs[idx[:, 0]], bank.sym_evecs[idx[:, 0]], bank.lm_evecs[idx[:, 1]], bank.sym_evecs[idx[:, 1]])
     return rec_m, rec_n, lm
@@ -211,8 +222,16 @@ def load_params(checkpoint: str):
     step = mngr.latest_step() if step is None else step
     if step is None:
         raise DfmError(f"{checkpoint}: workdir holds no checkpoint yet")
+    from dfmjax import distributed as dist
+
     try:
-        restored = mngr.restore(step, args=ocp.args.StandardRestore())
+        if dist.is_multiprocess():  # every process restores alike, onto its own device
+            restored = dist.restore_on_local_device(mngr, step)
+        else:
+            try:
+                restored = mngr.restore(step, args=ocp.args.StandardRestore())
+            except ValueError:  # saved on another device topology (a mesh, several processes)
+                restored = dist.restore_on_local_device(mngr, step)
     except Exception as e:
         raise DfmError(f"{checkpoint}: cannot restore step {step} ({type(e).__name__}: {e})") from None
     params = jax.tree_util.tree_map(jnp.asarray, restored["params"])
@@ -276,16 +295,26 @@ def train(
     log: Callable[[str], None] = None,
     bank: Optional[ShapeBank] = None,
     val_fn: Optional[Callable] = None,
+    data_parallel: Optional[bool] = None,
 ):
     """Train (or resume) a run in ``workdir``; returns ``(params, history)``.
 
     Args:
       stop_at: stop after this step (for tests of kill-and-resume); default ``cfg.steps``.
-      val_fn: ``val_fn(params, step) -> dict`` of validation figures, called every ``val_every``.
+      val_fn: ``val_fn(params, step) -> dict`` of validation figures, called every ``val_every``
+        (on process 0 only, with host copies of the parameters).
+      data_parallel: shard the batch of pairs over a device mesh
+        (:mod:`dfmjax.distributed`); default: on when ``jax.device_count() > 1``. Every
+        process of a multi-process run (``jax.distributed``) calls ``train`` alike; each
+        feeds only its rows of every batch, process 0 alone logs and writes the history.
     """
+    from dfmjax import distributed as dist
     from dfmjax.datasets import ShapeDataset
 
-    log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+    mesh = dist.resolve_data_parallel(data_parallel, cfg.batch_pairs)
+    primary = dist.is_primary()
+    if log is None:
+        log = (lambda s: print(s, file=sys.stderr, flush=True)) if primary else (lambda s: None)
     check_workdir(workdir, cfg)
     if bank is None:
         ds = ShapeDataset(cfg.data_root)
@@ -300,9 +329,20 @@ def train(
     start = 0
     if mngr.latest_step() is not None:
         start = int(mngr.latest_step())
-        params, opt_state = restore_checkpoint(mngr, start, params, opt_state)
+        if mesh is None:
+            params, opt_state = restore_checkpoint(mngr, start, params, opt_state)
+        else:
+            params, opt_state = dist.restore_replicated(mngr, start, params, opt_state, mesh)
         log(f"resumed from step {start} in {workdir}")
-    step_fn = make_train_step(cfg, optimizer)
+    if mesh is None:
+        step_fn = make_train_step(cfg, optimizer)
+        rows = None
+    else:
+        step_fn = dist.make_sharded_train_step(cfg, optimizer, mesh)
+        params, opt_state = dist.replicate((params, opt_state), mesh)
+        rows = dist.process_rows(cfg.batch_pairs, mesh)
+        log(f"data-parallel: {cfg.batch_pairs} pairs/step over {mesh.size} devices "
+            f"({jax.process_count()} process(es)); this process feeds pairs {rows.start}..{rows.stop - 1}")
     base_key = jax.random.PRNGKey(cfg.seed)
     last = stop_at if stop_at is not None else cfg.steps
     history_path = os.path.join(workdir, "history.jsonl")
@@ -311,7 +351,9 @@ def train(
     loss = float("nan")
     try:
         for step in range(start + 1, last + 1):
-            rec_m, rec_n, lm = batch_for_step(bank, cfg, step)
+            rec_m, rec_n, lm = batch_for_step(bank, cfg, step, rows)
+            if mesh is not None:
+                rec_m, rec_n, lm = dist.shard_batch((rec_m, rec_n, lm), mesh, cfg.batch_pairs)
             params, opt_state, loss_j = step_fn(params, opt_state, rec_m, rec_n, lm, jax.random.fold_in(base_key, step))
             dog.beat()
             if step % log_every == 0 or step == last or step == start + 1:
@@ -321,15 +363,21 @@ def train(
                 rate = (step - s0) / max(time.time() - t0, 1e-9)
                 eta = (last - step) / max(rate, 1e-9)
                 log(f"step {step}/{last}  loss {loss:.4f}  {rate:.2f} steps/s  ETA {eta / 60:.1f} min")
-                _append(history_path, {"step": step, "loss": loss, "time": time.time()})
-            if val_fn is not None and (step % val_every == 0 or step == last):
-                figures = val_fn(params, step)
+                if primary:
+                    _append(history_path, {"step": step, "loss": loss, "time": time.time()})
+            if val_fn is not None and primary and (step % val_every == 0 or step == last):
+                figures = val_fn(params if mesh is None else dist.to_host(params), step)
                 log(f"step {step}  validation (train-split pairs): " + ", ".join(f"{k} {v:.2f}" for k, v in figures.items()))
                 _append(history_path, {"step": step, "val": figures})
             if step % ckpt_every == 0 or step == last:
-                save_checkpoint(mngr, step, params, opt_state)
+                if mesh is None:
+                    save_checkpoint(mngr, step, params, opt_state)
+                else:  # host copies: the checkpoint restores on any topology (all processes take part)
+                    save_checkpoint(mngr, step, *dist.to_host((params, opt_state)))
     finally:
         dog.stop()
+    if mesh is not None:
+        params = jax.tree_util.tree_map(jnp.asarray, dist.to_host(params))
     return params, {"last_loss": float(loss), "last_step": last}
 
 

@@ -2,8 +2,8 @@
 point-order independence, gradients, augmentation, configurations.
 
 Small on purpose: a 642-vertex ellipsoid, a 3-level network of width 8, and
-four JAX compilations of the network (vmapped forward, single forward, init,
-gradient) shared through module-scope fixtures.
+three JAX compilations of the network (init, a vmapped value-and-gradient that
+also gives the outputs, a single forward) shared through a module-scope fixture.
 """
 
 import os

@@ -85,7 +85,11 @@ def test_padding_leaves_zoomout_unchanged(pair):
     mb_mass = np.r_[pair["mass_b"], np.ones(pad_b)]
     mask_a = np.r_[np.ones(n), np.zeros(pad_a)]
     mask_b = np.r_[np.ones(n), np.zeros(pad_b)]
-    C, p2p = zo.zoomout(pair["C0"], pa, pb, k_end=K_END, mass_b=mb_mass, mask_a=mask_a, mask_b=mask_b, width_quantum=8)
+    import jax
+
+    # Inside a caller's jit (as dfmjax.inference does), with traced masks.
+    run = jax.jit(lambda C0, a, b, w, ma, mb: zo.zoomout(C0, a, b, k_end=K_END, mass_b=w, mask_a=ma, mask_b=mb, width_quantum=8))
+    C, p2p = run(pair["C0"], pa, pb, mb_mass, mask_a, mask_b)
     p2p = np.asarray(p2p)
     assert p2p.shape == (n + pad_b,)
     assert (p2p[:n] == np.asarray(ref[1])).mean() >= 0.999

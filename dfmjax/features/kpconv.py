@@ -314,7 +314,7 @@ def kernel_weights(
     diff = rel[:, :, None, :] - kernel_points[None, None, :, :]  # (Q, H, K, 3)
     sq = jnp.sum(diff * diff, axis=-1)
     dist = jnp.sqrt(jnp.maximum(sq, 1e-20))  # finite gradient at 0
-    w = jnp.maximum(1.0 - dist / (1.02 * extent), 0.0)
+    w = jnp.maximum(1.0 - dist / extent, 0.0)
     return w * valid[:, :, None].astype(w.dtype)
 
 
@@ -400,7 +400,7 @@ class MaskedNorm(nn.Module):
         if self.kind == "none":
             return x + bias
         scale = self.param("scale", nn.initializers.ones, (C,), jnp.float32)
-        m = jnp.ones_like(mask)[:, None].astype(x.dtype)
+        m = mask[:, None].astype(x.dtype)
         n = jnp.maximum(jnp.sum(m), 1.0)
         mean = jnp.sum(x * m, axis=0) / n
         var = jnp.sum(jnp.square(x - mean) * m, axis=0) / n

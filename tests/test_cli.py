@@ -1,0 +1,85 @@
+"""Bad input through the command-line tools: non-zero exit, one clear line, no partial output."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _run(script, *args, cwd=None):
+    env = dict(os.environ, PYTHONUNBUFFERED="1", JAX_PLATFORMS="cpu")
+    p = subprocess.run([sys.executable, os.path.join(REPO, "experiments", script), *args], capture_output=True,
+                       text=True, cwd=cwd, env=env, timeout=300)
+    return p.returncode, p.stdout, p.stderr
+
+
+def _assert_one_clear_line(rc, err, *words):
+    assert rc != 0
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert lines, "no message"
+    msg = lines[-1]
+    for w in words:
+        assert w in msg, msg
+
+
+def test_evaluate_missing_checkpoint(tmp_path):
+    out = tmp_path / "out.json"
+    rc, _, err = _run("evaluate.py", "--checkpoint", str(tmp_path / "nope"), "--data_root", str(tmp_path),
+                      "--out", str(out))
+    _assert_one_clear_line(rc, err, "error:")
+    assert not out.exists()
+
+
+def test_match_broken_mesh_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.off"
+    bad.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\nnan 1 0\n3 0 1 2\n")
+    good = tmp_path / "missing.off"
+    rc, _, err = _run("match.py", "--checkpoint", str(tmp_path), "--source", str(bad), "--target", str(good),
+                      "--out_dir", str(tmp_path / "m"))
+    _assert_one_clear_line(rc, err, "bad.off", "NaN")
+    assert not (tmp_path / "m").exists()
+    bad.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
+    rc, _, err = _run("match.py", "--checkpoint", str(tmp_path), "--source", str(bad), "--target", str(good),
+                      "--out_dir", str(tmp_path / "m"))
+    _assert_one_clear_line(rc, err, "missing.off", "no such mesh file")
+
+
+def test_unknown_flag_value():
+    rc, _, err = _run("train.py", "--backbone", "resnet", "--workdir", "/tmp/x")
+    assert rc != 0 and "Traceback" not in err
+    assert "backbone" in err
+
+
+def test_train_refuses_other_config_in_workdir(tmp_path):
+    wd = tmp_path / "wd"
+    wd.mkdir()
+    (wd / "config.json").write_text(
+        '{"model": {"backbone": "kpconv", "backbone_cfg": {}, "k": 30, "lam": 0.001}, "data_root": "x", '
+        '"split": "train", "batch_pairs": 4, "steps": 5, "lr": 0.001, "lr_end": 0.0001, "seed": 0, '
+        '"augment": true, "n_val_pairs": 0}'
+    )
+    from dfmjax import synthetic
+
+    root = synthetic.write_family(str(tmp_path / "fam"), n_train=2, n_test=1, n_subdiv=1)
+    rc, _, err = _run("train.py", "--config", os.path.join(REPO, "experiments", "configs", "synthetic.py"),
+                      "--data_root", root, "--workdir", str(wd), "--val_every", "0")
+    _assert_one_clear_line(rc, err, "different config")
+    assert sorted(os.listdir(wd)) == ["config.json"]
+
+
+def test_evaluate_mismatched_checkpoint(tmp_path):
+    """A checkpoint folder whose config names an unknown backbone option: one line, no output."""
+    wd = tmp_path / "wd"
+    (wd / "checkpoints").mkdir(parents=True)
+    (wd / "config.json").write_text("{not json")
+    from dfmjax import synthetic
+
+    root = synthetic.write_family(str(tmp_path / "fam"), n_train=2, n_test=2, n_subdiv=1)
+    out = tmp_path / "o.json"
+    rc, _, err = _run("evaluate.py", "--checkpoint", str(wd), "--data_root", root, "--out", str(out))
+    _assert_one_clear_line(rc, err, "config")
+    assert not out.exists()

@@ -1,0 +1,125 @@
+"""End-to-end: train on the generated family, resume exactly, match, self-symmetry."""
+
+import dataclasses
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from dfmjax import synthetic
+from dfmjax.batching import build_bank
+from dfmjax.datasets import ShapeDataset
+from dfmjax.errors import DfmError
+from dfmjax.evaluation import evaluate
+from dfmjax.inference import Matcher
+from dfmjax.model import ModelConfig, init_params
+from dfmjax.train import TrainConfig, load_params, train
+
+TINY = ModelConfig(
+    backbone="diffusionnet",
+    backbone_cfg=(("preset", "cpu"), ("width", 24), ("n_blocks", 2), ("out_dim", 32), ("k_eig", 48)),
+    k=20,
+)
+
+
+@pytest.fixture(scope="module")
+def family(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("family"))
+    synthetic.write_family(root, n_train=6, n_test=3, seed=1, n_subdiv=1)
+    return ShapeDataset(root)
+
+
+@pytest.fixture(scope="module")
+def cfg(family):
+    return TrainConfig(model=TINY, data_root=family.root, steps=120, lr=3e-3, lr_end=3e-4, n_val_pairs=0)
+
+
+@pytest.fixture(scope="module")
+def bank(family, cfg):
+    return build_bank(family, family.split("train"), cfg.model, progress=False)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, cfg, bank):
+    wd = str(tmp_path_factory.mktemp("run"))
+    params, hist = train(cfg, wd, ckpt_every=60, log_every=20, bank=bank, progress=False, log=lambda s: None)
+    return wd, params
+
+
+def _losses(wd):
+    import json
+
+    with open(os.path.join(wd, "history.jsonl")) as f:
+        return [r["loss"] for r in map(json.loads, f) if "loss" in r]
+
+
+def test_training_lowers_loss_and_errors(family, cfg, bank, trained):
+    wd, params = trained
+    losses = _losses(wd)
+    assert losses[-1] < 0.6 * losses[0], losses
+    pairs = family.pairs("test")
+    untrained = init_params(jax.random.PRNGKey(123), cfg.model, {k: v[0] for k, v in bank.records.items()})
+    r0 = evaluate(Matcher(cfg.model, untrained, k_refine=0), family, pairs, refine=False, progress=False)["raw"]
+    r1 = evaluate(Matcher(cfg.model, params, k_refine=0), family, pairs, refine=False, progress=False)["raw"]
+    print("untrained", {k: round(r0[k], 2) for k in ("direct", "symmetric", "self_symmetry")})
+    print("trained  ", {k: round(r1[k], 2) for k in ("direct", "symmetric", "self_symmetry")})
+    # XYZ-input random features already align the (upright) generated shapes fairly
+    # well directly; the left-right maps are what an untrained network cannot do.
+    assert r1["direct"] < 0.9 * r0["direct"], (r0, r1)
+    for kind in ("symmetric", "self_symmetry"):
+        assert r1[kind] < 0.6 * r0[kind], (kind, r0[kind], r1[kind])
+
+
+def test_kill_and_resume_is_exact(tmp_path, cfg, bank):
+    short = dataclasses.replace(cfg, steps=12)
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    full, _ = train(short, a, ckpt_every=6, bank=bank, progress=False, log=lambda s: None)
+    train(short, b, ckpt_every=6, stop_at=6, bank=bank, progress=False, log=lambda s: None)  # "killed" after 6
+    resumed, _ = train(short, b, ckpt_every=6, bank=bank, progress=False, log=lambda s: None)
+    for x, y in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(resumed)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # a different config in the same workdir is refused
+    with pytest.raises(DfmError, match="different config"):
+        train(dataclasses.replace(short, lr=1e-2), b, bank=bank, progress=False, log=lambda s: None)
+
+
+def test_siamese_branches_separate_weights_same_code(bank, cfg):
+    p = init_params(jax.random.PRNGKey(0), cfg.model, {k: v[0] for k, v in bank.records.items()})
+    s1 = jax.tree_util.tree_structure(p["feat1"])
+    assert s1 == jax.tree_util.tree_structure(p["feat2"])
+    diffs = [float(np.abs(np.asarray(x) - np.asarray(y)).max())
+             for x, y in zip(jax.tree_util.tree_leaves(p["feat1"]), jax.tree_util.tree_leaves(p["feat2"]))]
+    assert all(d > 0 for d in diffs if d is not None)
+
+
+def test_matcher_self_symmetry_is_not_identity(family, trained):
+    wd, _ = trained
+    matcher = Matcher.from_checkpoint(wd, k_refine=40)
+    name = family.split("test")[0]
+    raw, refined = matcher.symmetry(family.mesh(name))
+    n = family.mesh(name).n_vertices
+    assert raw.shape == (n,) and refined.shape == (n,)
+    assert np.mean(refined == np.arange(n)) < 0.2  # a single-Siamese network would give the identity
+    from dfmjax.geodesic import GeodesicDistances
+    from dfmjax.metrics import map_error
+
+    gt = family.ground_truth(name, name, "self_symmetry")
+    geo = GeodesicDistances(family.mesh(name))
+    err = map_error(refined, gt, geo)
+    ident = map_error(np.arange(n), gt, geo)
+    print(f"self-symmetry error {err:.2f} vs identity map {ident:.2f}")
+    assert err < 0.35 * ident
+
+
+def test_matcher_any_vertex_count(family, trained):
+    wd, _ = trained
+    cfg, params, step = load_params(wd)
+    assert step == cfg.steps
+    matcher = Matcher(cfg.model, params, k_refine=0, quantum=1024)
+    a, b = family.split("test")[:2]
+    r = matcher.match(family.mesh(a), family.mesh(b), refine=False)
+    assert r.raw["direct_ab"].shape == (family.mesh(a).n_vertices,)
+    assert r.raw["direct_ba"].shape == (family.mesh(b).n_vertices,)
+    assert r.raw["direct_ab"].max() < family.mesh(b).n_vertices
+    assert r.fmaps.direct_mn.shape == (cfg.model.k, cfg.model.k)
