@@ -30,6 +30,7 @@ import datetime
 import json
 import os
 import platform
+import resource
 import sys
 import time
 
@@ -63,18 +64,26 @@ def benchmark_pairs(n_pairs: int):
     return pairs
 
 
-def matmul_flops(reps: int = 5) -> float:
-    """Best float32 numpy FLOP/s of a 5000 x 100 x 5000 product (now)."""
+def cpu_s() -> float:
+    """CPU seconds (user + system, all threads) used by this process so far."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def matmul_flops(reps: int = 5):
+    """Best float32 numpy FLOP/s of a 5000 x 100 x 5000 product (now): (per wall second, per CPU second)."""
     rng = np.random.default_rng(0)
     a = rng.standard_normal((5000, 100)).astype(np.float32)
     b = rng.standard_normal((100, 5000)).astype(np.float32)
     a @ b
-    best = np.inf
+    best, best_cpu = np.inf, np.inf
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_s()
         a @ b
         best = min(best, time.perf_counter() - t0)
-    return 2.0 * 5000 * 100 * 5000 / best
+        best_cpu = min(best_cpu, max(cpu_s() - c0, 1e-4))
+    f = 2.0 * 5000 * 100 * 5000
+    return f / best, f / best_cpu
 
 
 def pad_rows(x, n):
@@ -153,14 +162,17 @@ def main(argv=None):
     for i, (m, n) in enumerate(pairs):
         C0 = init_map(m, n)
         gt = ds.ground_truth(m, n, "direct")
-        mm = matmul_flops()
+        mm, mm_cpu = matmul_flops()
         order = ("ours", "pyfm") if i % 2 == 0 else ("pyfm", "ours")
         res = {}
+        load = os.getloadavg()[0]
         for who in order:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_s()
             res[who] = (ours if who == "ours" else pyfm)(C0, m, n)
             res[who + "_s"] = time.perf_counter() - t0
-        mm = max(mm, matmul_flops())
+            res[who + "_cpu_s"] = cpu_s() - c0
+        mm2, mm_cpu2 = matmul_flops()
+        mm, mm_cpu = max(mm, mm2), max(mm_cpu, mm_cpu2)
         p2p0 = np.asarray(
             p2p_from_fmap(jnp.asarray(C0, jnp.float32), jnp.asarray(bases[n].evecs), jnp.asarray(bases[m].evecs))
         )
@@ -172,9 +184,16 @@ def main(argv=None):
             ours_s=res["ours_s"],
             pyfm_s=res["pyfm_s"],
             speedup=res["pyfm_s"] / res["ours_s"],
+            ours_cpu_s=res["ours_cpu_s"],
+            pyfm_cpu_s=res["pyfm_cpu_s"],
+            speedup_cpu_time=res["pyfm_cpu_s"] / res["ours_cpu_s"],
             matmul_gflops=mm / 1e9,
+            matmul_gflops_per_cpu_s=mm_cpu / 1e9,
             ours_gflops=flops / res["ours_s"] / 1e9,
+            ours_gflops_per_cpu_s=flops / res["ours_cpu_s"] / 1e9,
             roofline_fraction=flops / res["ours_s"] / mm,
+            roofline_fraction_cpu_time=flops / res["ours_cpu_s"] / mm_cpu,
+            load_average_1m=load,
             error_init=map_error(p2p0, gt, geo[n]),
             error_ours=map_error(res["ours"][1], gt, geo[n]),
             error_pyfm=map_error(res["pyfm"][1], gt, geo[n]),
@@ -184,7 +203,7 @@ def main(argv=None):
         rows.append(row)
         print(
             f"[{i + 1:2d}/{len(pairs)}] {m}->{n}  ours {row['ours_s']:.2f}s  pyFM {row['pyfm_s']:.2f}s  "
-            f"x{row['speedup']:.2f}  roofline {row['roofline_fraction']:.2f} ({row['ours_gflops']:.0f}/{row['matmul_gflops']:.0f} GF/s)  "
+            f"x{row['speedup']:.2f} (cpu-time x{row['speedup_cpu_time']:.2f}, load {load:.1f})  roofline {row['roofline_fraction']:.2f} ({row['ours_gflops']:.0f}/{row['matmul_gflops']:.0f} GF/s)  "
             f"err init {row['error_init']:.2f} ours {row['error_ours']:.3f} pyFM {row['error_pyfm']:.3f}  "
             f"agree {row['p2p_agreement']:.3f}",
             flush=True,
@@ -204,6 +223,13 @@ def main(argv=None):
         error_init=float(col("error_init").mean()),
         roofline_fraction=float(np.median(col("roofline_fraction"))),
         n_pairs=len(rows),
+        speedup_vs_pyfm_cpu_time=float(np.median(col("speedup_cpu_time"))),
+        roofline_fraction_cpu_time=float(np.median(col("roofline_fraction_cpu_time"))),
+        load_average_1m_mean=float(col("load_average_1m").mean()),
+        timing_note=(
+            "wall-clock figures are only comparable when the machine is idle; load_average_1m (2 cores) "
+            "records how busy it was; the *_cpu_time figures use process CPU seconds and are less load-sensitive"
+        ),
         ours_s_median=float(np.median(col("ours_s"))),
         pyfm_s_median=float(np.median(col("pyfm_s"))),
         ours_gflops_median=float(np.median(col("ours_gflops"))),

@@ -102,7 +102,7 @@ def main(argv=None):
     p.add_argument("--k_start", type=int, default=30)
     p.add_argument("--k_end", type=int, default=100)
     p.add_argument("--step", type=int, default=10)
-    p.add_argument("--chunk", type=int, default=256)
+    p.add_argument("--chunk", type=int, default=None, help="NN queries per chunk (default: dfmjax.pointmaps.DEFAULT_CHUNK)")
     p.add_argument("--out", default=os.path.join(REPO, "benchmarks", "results", "zoomout_memory.json"))
     a = p.parse_args(argv)
     started = datetime.datetime.now().isoformat(timespec="seconds")
@@ -122,9 +122,12 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
+    from dfmjax.pointmaps import DEFAULT_CHUNK
     from dfmjax.spectral import laplacian_basis
     from dfmjax.zoomout import zoomout, zoomout_flops
 
+    if a.chunk is None:
+        a.chunk = DEFAULT_CHUNK
     meshes = [_refined_mesh(pth, s) for pth, s in zip(paths, a.shapes)]
     ba, bb = [laplacian_basis(m, a.k_end) for m in meshes]
     rss_before = rss_mb()
@@ -150,7 +153,7 @@ def main(argv=None):
         n_vertices=[int(n_a), int(n_b)],
         peak_rss_mb=peak,
         peak_rss_gb=peak / 1024.0,
-        rss_before_zoomout_mb=rss_before,
+        peak_rss_before_zoomout_mb=rss_before,
         target_gb=4.0,
         under_target=bool(peak / 1024.0 < 4.0),
         eigensolve_child_peak_rss_mb=child_rss,

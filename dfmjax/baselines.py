@@ -95,6 +95,9 @@ class AxiomaticConfig:
       w_descr, w_lap, w_dcomm, w_orient: relative weights of the four terms.
       lap_mask: ``"resolvent"`` (Ren et al. 2019, pyFM's default, ``gamma``) or ``"squared"``.
       maxiter, tol: L-BFGS iteration cap and gradient-norm tolerance.
+      closed_form: when the commutativity terms are off (the plain WKS map), use the
+        energy's exact row-by-row minimiser instead of L-BFGS (same minimum; L-BFGS
+        needs > 1,000 iterations there, the descriptor Gram matrix being ill-conditioned).
       k_refine, zoomout_step: ZoomOut's final size and increment (0: no refinement).
       quantum: vertex counts are padded to multiples of this (fewer compilations).
     """
@@ -111,6 +114,7 @@ class AxiomaticConfig:
     gamma: float = 0.5
     maxiter: int = 1000
     tol: float = 1e-6
+    closed_form: bool = True
     k_refine: int = 100
     zoomout_step: int = 1
     quantum: int = 512
@@ -378,7 +382,7 @@ def _energy_args(ops_src: ShapeOperators, ops_tgt: ShapeOperators, orientation: 
         f32(ops_src.descr), f32(ops_tgt.descr), f32(ops_src.dcomm), f32(ops_tgt.dcomm),
         f32(ops_src.orient), f32(sign * ops_tgt.orient), f32(mask), f32(weights),
     )
-    return args, f32(c0), (k_t, k_s)
+    return args, f32(c0), (k_t, k_s), (mask, weights, c0)
 
 
 def fmap_from_operators(
@@ -392,14 +396,39 @@ def fmap_from_operators(
         a self-symmetry) or ``None`` (no orientation term).
       return_info: also return ``{"iterations", "energy", "grad_norm", "energy_init"}``.
     """
-    args, c0, (k_t, k_s) = _energy_args(ops_src, ops_tgt, orientation, cfg)
+    args, c0, (k_t, k_s), (mask64, weights64, c0_64) = _energy_args(ops_src, ops_tgt, orientation, cfg)
     X0 = jnp.zeros((k_t, k_s - 1), jnp.float32)
-    C, it, val, err = solve_energy(X0, c0, *args, maxiter=int(cfg.maxiter), tol=float(cfg.tol))
-    C = np.asarray(C)
+    quadratic_only = cfg.w_dcomm == 0 and (orientation is None or cfg.w_orient == 0)
+    if quadratic_only and cfg.closed_form:
+        C = _closed_form(ops_src.descr, ops_tgt.descr, mask64, weights64, c0_64)
+        it, method = 0, "closed_form"
+    else:
+        C, it, _, _ = solve_energy(X0, c0, *args, maxiter=int(cfg.maxiter), tol=float(cfg.tol))
+        C, method = np.asarray(C), "lbfgs"
+    C = np.asarray(C, np.float32)
     if not return_info:
         return C
+    Cj = jnp.asarray(C)
+    val, grad = jax.value_and_grad(_energy_free)(Cj[:, 1:], c0, *args)
     e0 = float(_energy_free(X0, c0, *args))
-    return C, {"iterations": int(it), "energy": float(val), "grad_norm": float(err), "energy_init": e0}
+    return C, {"method": method, "iterations": int(it), "energy": float(val),
+               "grad_norm": float(jnp.linalg.norm(grad)), "energy_init": e0}
+
+
+def _closed_form(A, B, mask, weights, c0):
+    """Exact minimiser of the descriptor + Laplacian energy (no commutativity terms), float64.
+
+    It decouples over the rows ``i`` of ``C``: with the first column fixed to ``c0``,
+    ``(w_d A_1 A_1^T + w_l diag(M_i[1:])) c_i[1:] = w_d A_1 (b_i - c0_i A_0)``, where
+    ``A_0``/``A_1`` are the first/other rows of ``A``. Returns ``C (k_t, k_s)``.
+    """
+    wd, wl = float(weights[0]), float(weights[1])
+    A0, A1 = A[0], A[1:]
+    gram = wd * (A1 @ A1.T)  # (k_s-1, k_s-1)
+    systems = gram[None] + wl * mask[:, 1:, None] * np.eye(A1.shape[0])[None]
+    rhs = wd * (B - c0[:, None] * A0[None, :]) @ A1.T  # (k_t, k_s-1)
+    X = np.linalg.solve(systems, rhs[:, :, None])[:, :, 0]
+    return np.concatenate([c0[:, None], X], axis=1)
 
 
 def axiomatic_fmap(

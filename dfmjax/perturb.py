@@ -582,7 +582,9 @@ def _finish(kind, level, mesh, frame, v_unit, f_unit, v_new, f_new, p2p, landmar
 
 def _rng(seed: SeedLike) -> np.random.Generator:
     if isinstance(seed, np.random.Generator):
-        raise DfmError("pass a seed (int, sequence of ints or SeedSequence), not a Generator: outputs must be reproducible")
+        raise DfmError(
+            "pass a seed (int, sequence of ints or SeedSequence), not a Generator: outputs must be reproducible"
+        )
     try:
         return np.random.default_rng(seed)
     except (TypeError, ValueError) as e:
@@ -673,7 +675,8 @@ def _spread_centres(v, f, graph, rng, count, min_dist, radius):
     ``radius`` ball is a disc (level-independent: ``radius`` is the largest level's)."""
     chosen = []
     for i in rng.permutation(len(v)):
-        if all(np.linalg.norm(v[i] - v[j]) > min_dist for j in chosen) and _cuts_a_disc(v, f, _ball(graph, i, radius)):
+        apart = all(np.linalg.norm(v[i] - v[j]) > min_dist for j in chosen)
+        if apart and _cuts_a_disc(v, f, _ball(graph, i, radius)):
             chosen.append(int(i))
             if len(chosen) == count:
                 break
@@ -685,9 +688,10 @@ def cut_holes(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed:
     """Remove every vertex within geodesic (edge-graph) distance ``radius`` of a few centres.
 
     ``n_holes`` centres are drawn pairwise more than ``2 * (HOLE_RADIUS[-1] + 2
-    edges)`` apart (fewer if no more fit: ``params["centres"]``), each where a ball of the largest level's radius is a topological disc
-    (so a hole never cuts a limb off or wraps around a thin part), the same
-    centres at every level; ``radius = HOLE_RADIUS[level - 1]`` on the
+    edges)`` apart (fewer if no more fit: ``params["centres"]``), each where a
+    ball of the largest level's radius is a topological disc (so a hole never
+    cuts a limb off or wraps around a thin part), the same centres at every
+    level; ``radius = HOLE_RADIUS[level - 1]`` on the
     unit-area scale. The faces around removed vertices go; landmarks on
     removed vertices are dropped.
     """
@@ -1079,7 +1083,7 @@ def add_shortcut(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, se
     oriented manifold). The Euler characteristic drops by 2; no vertex is added,
     landmarks in the discs are dropped. Candidate pairs come from distinct
     contact regions; the pair is drawn (seeded) among the three closest regions
-    and is the same at every level (it must work at the largest radius), so
+    and is the same at every level (it must glue at every level's radius), so
     levels differ only by the size of the glued discs. ``params["pair"]``,
     ``params["gap_unit"]`` record where and how wide the bridge is.
 
@@ -1093,6 +1097,7 @@ def add_shortcut(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, se
     lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
     r = SHORTCUT_RADIUS[level - 1] if radius is None else float(radius)
     r_max = max(SHORTCUT_RADIUS[-1], r)
+    radii = sorted(set(SHORTCUT_RADIUS) | {r})
     graph = _edge_graph(v, f)
     n_comp = connected_components(mesh)
     candidates = _shortcut_candidates(v, f, graph, max_gap, min_geodesic)
@@ -1102,8 +1107,8 @@ def add_shortcut(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, se
             f"that are more than {min_geodesic} apart along the surface"
         )
     reasons = []
-    # The same pair at every level: the first one that works at the largest radius, trying the
-    # three closest regions in a seeded random order, then the others from the closest.
+    # The same pair at every level: the first one that works at every level's radius, trying
+    # the three closest regions in a seeded random order, then the others from the closest.
     head = min(3, len(candidates))
     for k in np.concatenate([rng.permutation(head), np.arange(head, len(candidates))]):
         a, b = candidates[k]
@@ -1111,14 +1116,17 @@ def add_shortcut(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, se
             for c in (a, b):
                 if not _cuts_a_disc(v, f, _ball(graph, c, r_max)):
                     raise DfmError(f"the {r_max:.3g}-disc around vertex {c} is not a topological disc")
-            _glue(v, f, graph, a, b, r_max, n_comp)
+            for rr in radii[::-1]:
+                glued = _glue(v, f, graph, a, b, rr, n_comp)
+                if rr == r:
+                    result = glued
             break
         except DfmError as e:
-            reasons.append(str(e))
+            reasons.append(f"pair {a}-{b}: {e}")
     else:
         raise DfmError(f"topology on {mesh.name}: none of {len(candidates)} candidate pairs could be glued "
                        f"(first reason: {reasons[0]})")
-    vc, fn, old, n_tube = _glue(v, f, graph, a, b, r, n_comp)
+    vc, fn, old, n_tube = result
     return _finish("topology", level, mesh, frame, v, f, vc, fn, old, lms, None,
                    {"pair": np.asarray([a, b]), "gap_unit": float(np.linalg.norm(v[a] - v[b])),
                     "radius_unit": r, "tube_faces": n_tube, "rejected_pairs": len(reasons)})

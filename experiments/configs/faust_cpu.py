@@ -1,6 +1,6 @@
 """FAUST_r on this 2-core CPU: the paper's protocol (k=30, lambda=1e-3, 4 pairs/step,
 Adam 1e-3 -> 1e-4, vertical-axis rotation + scaling augmentation) with the DiffusionNet
-CPU backbone and a step budget that fits about an hour here."""
+CPU backbone and a step budget (2,000) that fits about an hour here."""
 
 from dfmjax.model import ModelConfig
 from dfmjax.train import TrainConfig
@@ -11,7 +11,7 @@ def get_config() -> TrainConfig:
         model=ModelConfig(backbone="diffusionnet", backbone_cfg=(("preset", "cpu"),), k=30, lam=1e-3),
         data_root="../shared/data/FAUST_r",
         batch_pairs=4,
-        steps=3000,
+        steps=2000,
         lr=1e-3,
         lr_end=1e-4,
         n_val_pairs=4,
