@@ -84,11 +84,15 @@ PAPER_ROWS = {
 COLUMNS = ("direct_raw", "direct_zoomout", "symmetric_zoomout", "self_symmetry_zoomout")
 EXTRA_COLUMNS = ("symmetric_raw", "self_symmetry_raw")
 TARGETS = {c: PAPER_ROWS["Ours (paper)"][c] for c in COLUMNS}
+COLUMN_LABELS = {"direct_raw": "direct raw", "direct_zoomout": "direct + ZO", "symmetric_zoomout": "symmetric + ZO",
+                 "self_symmetry_zoomout": "self-symmetry + ZO"}
 
 LEARNED = "Ours (dfmjax, learned)"
 WKS_ZO = "ZoomOut from WKS (dfmjax)"
 AXIOMATIC = "WKS + orientation term + ZoomOut (dfmjax, Ren et al. 2018)"
 PYFM = "pyFM 1.3 WKS + orientation term + ZoomOut"
+#: Legend labels of the curves.
+SHORT = {LEARNED: "Ours", WKS_ZO: "WKS map", AXIOMATIC: "WKS + orientation", PYFM: "pyFM"}
 
 
 def log(msg):
@@ -143,7 +147,7 @@ def ensure_trained(workdir, config_path):
     state = finished_step(workdir)
     if state is not None and state[0] is not None and state[0] >= state[1]:
         log(f"[train] reusing the finished run in {workdir} (step {state[0]})")
-        return {"workdir": workdir, "reused": True, "step": state[0], "train_wall_s": 0.0}
+        return {"workdir": workdir, "reused": True, "step": state[0], "train_wall_s": 0.0, **_run_info(workdir)}
     cfg = cli.load_config_file(config_path)
     if FLAGS["data_root"].present or not cfg.data_root:
         cfg = dataclasses.replace(cfg, data_root=FLAGS.data_root)
@@ -155,7 +159,32 @@ def ensure_trained(workdir, config_path):
     train(cfg, workdir, ckpt_every=FLAGS.ckpt_every, log_every=FLAGS.log_every, val_every=max(FLAGS.val_every, 1),
           watchdog_s=FLAGS.watchdog, val_fn=val_fn, progress=FLAGS.progress)
     step = finished_step(workdir)[0]
-    return {"workdir": workdir, "reused": False, "step": step, "config": config_path, "train_wall_s": time.time() - t0}
+    return {"workdir": workdir, "reused": False, "step": step, "config": config_path, "train_wall_s": time.time() - t0,
+            **_run_info(workdir)}
+
+
+def _run_info(workdir):
+    """What the run in ``workdir`` is: backbone, steps, batch, training wall time from its history."""
+    from dfmjax.train import TrainConfig
+
+    with open(os.path.join(workdir, "config.json")) as f:
+        cfg = TrainConfig.from_dict(json.load(f))
+    info = {"backbone": cfg.model.backbone, "backbone_cfg": [list(x) for x in cfg.model.backbone_cfg],
+            "steps": cfg.steps, "batch_pairs": cfg.batch_pairs, "k": cfg.model.k, "lam": cfg.model.lam}
+    hist = os.path.join(workdir, "history.jsonl")
+    if os.path.isfile(hist):
+        times = []
+        with open(hist) as f:
+            for line in f:
+                try:
+                    rec = json.loads(line)
+                except ValueError:
+                    continue
+                if "time" in rec:
+                    times.append(rec["time"])
+        if len(times) > 1:
+            info["history_span_s"] = float(times[-1] - times[0])  # first to last logged step (resumes included)
+    return info
 
 
 # ----------------------------------------------------------------------------------------
@@ -317,9 +346,11 @@ def run_baselines(ds, geo_of, pairs, pyfm_pairs, cfg, cache_root):
                                 meshes=pyfm_meshes)
         elif method == "pyfm_self":
             maps = bl.pyfm_maps(ds.mesh_path(a), None, kinds=("self_symmetry",), cfg=cfg, meshes=pyfm_meshes)
+        t_score = time.perf_counter()
         errs, means = _score(ds, geo_of, maps, a, b if b is not None else a)
-        cache.put(method, item, errs, {"source": a, "target": b, "errors": means, "timing": _timing(maps)})
-    return cache, prep_times
+        timing = dict(_timing(maps), score_s=time.perf_counter() - t_score)  # geodesics: not part of total_s
+        cache.put(method, item, errs, {"source": a, "target": b, "errors": means, "timing": timing})
+    return cache, prep_times, [(m, _item(*ab)) for m, ab in work]
 
 
 def _item(a, b):
@@ -362,19 +393,23 @@ def baseline_rows(cache, pairs, pyfm_pairs, restrict=None):
     return rows, curves
 
 
-def timing_summary(cache, prep_times):
+def timing_summary(cache, prep_times, keys):
+    """Mean / median / total compute time per baseline method over this run's items ``keys``."""
     import numpy as np
 
     out = {}
     by = {}
-    for (method, _), rec in cache.done.items():
-        by.setdefault(method, []).append(rec["timing"])
+    for method, item in keys:
+        if cache.has(method, item):
+            by.setdefault(method, []).append(cache.done[(method, item)]["timing"])
     for method, ts in by.items():
         keys = sorted({k for t in ts for k in t})
         out[method] = {k: float(np.mean([t[k] for t in ts if k in t])) for k in keys}
         out[method]["n_items"] = len(ts)
         out[method]["total_s"] = float(np.sum([t["total_s"] for t in ts]))
         out[method]["mean_total_s"] = float(np.mean([t["total_s"] for t in ts]))
+        out[method]["median_total_s"] = float(np.median([t["total_s"] for t in ts]))
+        out[method]["score_total_s"] = float(np.sum([t.get("score_s", 0.0) for t in ts]))
     if prep_times:
         out["prepare_shape_s_mean"] = float(np.mean(list(prep_times.values())))
         out["prepare_shapes"] = len(prep_times)
@@ -395,7 +430,8 @@ def markdown(result):
         "",
         f"Command: `{result['command']}`  ",
         f"Run: {result['started']} - {result['finished']}, wall time {result['wall_s'] / 60:.1f} min "
-        f"(training {result['training'].get('train_wall_s', 0) / 60:.1f} min"
+        f"(all parts, cached ones included, as they ran: {result.get('compute_s_total', 0) / 60:.1f} min; "
+        f"training {result['training'].get('train_wall_s', 0) / 60:.1f} min"
         f"{', reused' if result['training'].get('reused') else ''}), "
         f"machine: {result['machine']['platform']}, {result['machine']['cpu_count']} CPUs, "
         f"jax {result['machine']['jax_version']} on {result['machine']['jax_backend']}.",
@@ -419,13 +455,15 @@ def markdown(result):
                 if met.get(c) is None:
                     continue
                 gap = row[c] - TARGETS[c]
-                parts.append(f"{c.replace('_zoomout', '').replace('_', ' ')} {'yes' if met[c] else f'no (+{gap:.2f})'}")
+                parts.append(f"{COLUMN_LABELS[c]} {'yes' if met[c] else f'no (+{gap:.2f})'}")
             target = f"{ok}/4: " + ", ".join(parts)
         else:
             target = "–"
         pairs = row.get("n_pairs", "–") if row["source"] == "measured" else "380"
         lines.append(f"| {name} | {row['source']} | {pairs} | " + " | ".join(cells) + f" | {target} |")
     lines += [
+        "",
+        "Curves (cumulative geodesic error, [n] = pairs): " + ", ".join(f"`{FLAGS.out_name}_{k}.png`" for k in result.get("figures", {})) + ".",
         "",
         "Paper rows: the number of a method refined by something other than ZoomOut (BCICP, MapTree) sits in "
         "the column of its final map. Self-symmetry: every shape of the pairs (learned) or the source shapes of "
@@ -440,20 +478,22 @@ def markdown(result):
             lines.append(f"| {name} | " + " | ".join(_fmt(row.get(c)) for c in COLUMNS) + " |")
     t = result.get("timing", {})
     if t:
-        lines += ["", "Time per item (mean, this run's machine):", ""]
+        lines += ["", "Time per item (mean and median; the first item of a run includes compilation; "
+                  "on the machine of the run that computed it):", ""]
         names = {"wks": WKS_ZO + " (direct map, per pair)", "axiomatic": AXIOMATIC + " (direct + symmetric, per pair)",
                  "axiomatic_self": AXIOMATIC + " (self-symmetry, per shape)", "pyfm": PYFM + " (direct + symmetric, per pair)",
                  "pyfm_self": PYFM + " (self-symmetry, per shape)"}
         for k, label in names.items():
             if k in t:
-                lines.append(f"- {label}: {t[k]['mean_total_s']:.1f} s ({t[k]['n_items']} items)")
+                lines.append(f"- {label}: {t[k]['mean_total_s']:.1f} s / {t[k]['median_total_s']:.1f} s "
+                             f"({t[k]['n_items']} items)")
         if "learned_eval_s" in t:
             lines.append(f"- {LEARNED}: evaluation {t['learned_eval_s'] / 60:.1f} min for {rows[LEARNED]['n_pairs']} pairs "
                          "(raw + ZoomOut, direct + symmetric, and self-symmetry)")
     return "\n".join(lines) + "\n"
 
 
-def plot_curves(curves, out_dir, name):
+def plot_curves(curves, out_dir, name, n_pairs):
     from dfmjax.viz import plot_cumulative_curves
 
     paths = {}
@@ -464,7 +504,7 @@ def plot_curves(curves, out_dir, name):
             for stage, label in (("raw", "raw"), ("zoomout", "+ ZoomOut")):
                 e = errs.get(f"{kind}_{stage}")
                 if e is not None and len(e):
-                    c[f"{method} {label}"] = e
+                    c[f"{SHORT.get(method, method)} {label} [{n_pairs.get(method, '?')}]"] = e
         if c:
             paths[kind] = plot_cumulative_curves(c, os.path.join(out_dir, f"{name}_{kind}.png"), title=title)
     return paths
@@ -495,6 +535,14 @@ def main(argv):
     pairs = subset(all_pairs, FLAGS.max_pairs if FLAGS.max_pairs > 0 else -1)
     b_pairs = subset(pairs, FLAGS.baseline_pairs)
     p_pairs = subset(pairs, FLAGS.pyfm_pairs)
+    pyfm_note = None
+    if p_pairs:
+        try:
+            import pyFM  # noqa: F401  (the test extra ``pyfmaps``)
+        except ImportError:
+            pyfm_note = "pyFM (PyPI pyfmaps, the test extra) is not installed: no pyFM row"
+            log(f"[pyfm] {pyfm_note}")
+            p_pairs = []
     log(f"[pairs] learned {len(pairs) if FLAGS.learned else 0}, baselines {len(b_pairs)}, pyFM {len(p_pairs)} "
         f"of {len(all_pairs)} test pairs")
 
@@ -525,11 +573,11 @@ def main(argv):
                               f"baselines_{_key({'cfg': cfg.to_dict(), 'geo': FLAGS.geodesics, 'root': ds.root, 'v': 1})}")
     cache = None
     if b_pairs or p_pairs:
-        cache, prep_times = run_baselines(ds, geo_of, b_pairs, p_pairs, cfg, cache_root)
+        cache, prep_times, keys = run_baselines(ds, geo_of, b_pairs, p_pairs, cfg, cache_root)
         b_rows, b_curves = baseline_rows(cache, b_pairs, p_pairs)
         rows.update(b_rows)
         curves.update(b_curves)
-        timing.update(timing_summary(cache, prep_times))
+        timing.update(timing_summary(cache, prep_times, keys))
 
     on_pyfm = None
     if p_pairs and cache is not None:
@@ -543,7 +591,8 @@ def main(argv):
                 vals = [p[kind] for p in pp if keep(p)]
                 return float(np.mean(vals)) if vals else None
 
-            in_sub = lambda p: (p["source"], p["target"]) in set(p_pairs)  # noqa: E731
+            sub_set = set(p_pairs)
+            in_sub = lambda p: (p["source"], p["target"]) in sub_set  # noqa: E731
             on_pyfm = {LEARNED: {
                 "direct_raw": mean_of(r["per_pair"], "direct", in_sub),
                 "direct_zoomout": mean_of(z["per_pair"], "direct", in_sub),
@@ -561,7 +610,7 @@ def main(argv):
             target_met[c] = None if v is None else bool(v <= TARGETS[c])
 
     os.makedirs(FLAGS.out_dir, exist_ok=True)
-    figures = plot_curves(curves, FLAGS.out_dir, FLAGS.out_name)
+    figures = plot_curves(curves, FLAGS.out_dir, FLAGS.out_name, {k: v.get("n_pairs") for k, v in rows.items()})
     result = {
         "benchmark": "reproduce_faust",
         "command": " ".join(["python"] + sys.argv),
@@ -583,6 +632,7 @@ def main(argv):
         "targets": TARGETS,
         "target_met": target_met,
         "on_pyfm_subset": on_pyfm,
+        "pyfm_note": pyfm_note,
         "timing": timing,
         "baseline_config": cfg.to_dict(),
         "baseline_cache": cache_root if cache is not None else None,
@@ -590,6 +640,10 @@ def main(argv):
     }
     result["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
     result["wall_s"] = time.time() - t_start
+    # A resumed run's wall time covers only this invocation: add up what every part cost when it ran.
+    result["compute_s_total"] = float(
+        training.get("train_wall_s", 0.0) + timing.get("learned_eval_s", 0.0)
+        + sum(v["total_s"] + v.get("score_total_s", 0.0) for v in timing.values() if isinstance(v, dict) and "total_s" in v))
     json_path = os.path.join(FLAGS.out_dir, f"{FLAGS.out_name}.json")
     _atomic_json(json_path, result)
     from dfmjax.cache import atomic_write_text

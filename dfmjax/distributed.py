@@ -39,7 +39,7 @@ from __future__ import annotations
 import os
 import pickle
 import threading
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import jax
 import numpy as np
@@ -56,6 +56,8 @@ __all__ = [
     "batch_sharding",
     "replicated_sharding",
     "resolve_data_parallel",
+    "cpu_thread_pool_size",
+    "simulated_cpu_env",
     "process_rows",
     "replicate",
     "shard_batch",
@@ -162,14 +164,50 @@ def resolve_data_parallel(flag: Optional[bool], batch: int) -> Optional[Mesh]:
             raise DfmError("a multi-process run must be data-parallel (--data_parallel)")
         return None
     if batch % n_dev == 0:
-        return data_mesh(n_dev)
-    if is_multiprocess():
+        mesh = data_mesh(n_dev)
+    elif is_multiprocess():
         raise DfmError(
             f"batch_pairs={batch} is not divisible by the {n_dev} devices of the {jax.process_count()} processes; "
             "set --batch_pairs to a multiple of the device count"
         )
-    n = max(d for d in range(1, n_dev + 1) if batch % d == 0)
-    return data_mesh(n) if n > 1 else None
+    else:
+        n = max(d for d in range(1, n_dev + 1) if batch % d == 0)
+        mesh = data_mesh(n)
+    n_local = sum(d.process_index == jax.process_index() for d in mesh.devices.flat)
+    if mesh.devices.flat[0].platform == "cpu" and n_local > 1 and cpu_thread_pool_size() < 2 * n_local:
+        import warnings
+
+        warnings.warn(
+            f"{n_local} CPU devices share a thread pool of {cpu_thread_pool_size()} threads: the training step's "
+            "collectives may deadlock; start the process with NPROC set to at least 4 x the device count "
+            "(dfmjax.distributed.simulated_cpu_env)", RuntimeWarning, stacklevel=2)
+    return mesh
+
+
+def cpu_thread_pool_size() -> int:
+    """The size of XLA's CPU thread pool: ``$NPROC`` if set (read once, when JAX starts
+    its CPU backend), else the number of usable cores."""
+    try:
+        return max(int(os.environ["NPROC"]), 1)
+    except (KeyError, ValueError):
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def simulated_cpu_env(n_devices: int, env: Optional[Dict[str, str]] = None) -> Dict[str, str]:
+    """Environment for a *new* process that simulates ``n_devices`` CPU devices.
+
+    Sets ``XLA_FLAGS=--xla_force_host_platform_device_count=n`` (keeping other XLA flags)
+    and ``JAX_PLATFORMS=cpu``, and raises ``NPROC`` (XLA's CPU thread-pool size) to at least
+    ``4 * n``: the simulated devices share that pool and a collective blocks a thread until
+    every device reaches it, so with as few threads as cores (2 here) a step with
+    concurrent collectives deadlocks (seen with the training step on this machine).
+    """
+    env = dict(os.environ if env is None else env)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if not f.startswith("--xla_force_host_platform_device_count")]
+    env["XLA_FLAGS"] = " ".join(flags + [f"--xla_force_host_platform_device_count={int(n_devices)}"])
+    env["JAX_PLATFORMS"] = "cpu"
+    env["NPROC"] = str(max(4 * int(n_devices), cpu_thread_pool_size()))
+    return env
 
 
 def process_rows(batch: int, mesh: Mesh) -> slice:

@@ -10,6 +10,16 @@ Writes the JSON (keys ``raw`` and ``zoomout``, each with mean ``direct``,
 ``n_pairs``, ``checkpoint``, ``data_root``, ``geodesics``) and cumulative
 error-curve PNGs beside it (``<out stem>.<kind>.png``). Every input is checked
 before anything is written, so bad input leaves no partial output.
+
+Several devices / several hosts (see dfmjax/distributed.py): the pairs are matched
+on all local devices concurrently by default (--data_parallel; --nodata_parallel
+for one). With N processes, started alike with their own rank,
+    python experiments/evaluate.py --checkpoint ... --data_root ... --out ... \
+        --coordinator_address host0:12345 --num_processes N --process_id I
+each process scores the pairs whose target shape it owns (so it computes only
+those shapes' geodesics) and process 0 gathers everything and alone writes the
+JSON, the curves and --save_maps. The output is the single-process one, bit for
+bit (only wall_time_s differs).
 """
 
 import json
@@ -34,6 +44,10 @@ flags.DEFINE_integer("zoomout_step", 1, "ZoomOut's basis increment.")
 flags.DEFINE_integer("max_pairs", 0, "Evaluate only the first N pairs (0: all).")
 flags.DEFINE_integer("workers", 1, "Processes for exact geodesic rows.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
+flags.DEFINE_bool("data_parallel", None, "Match pairs on all local devices (default: on when several exist).")
+flags.DEFINE_string("coordinator_address", None, "host:port of process 0, for a multi-process run (jax.distributed).")
+flags.DEFINE_integer("num_processes", None, "Number of processes of a multi-process run.")
+flags.DEFINE_integer("process_id", None, "This process's rank, 0..num_processes-1.")
 
 
 def preflight(ds, pairs):
@@ -61,6 +75,11 @@ def write_outputs(res, out, title):
 
 
 def main(argv):
+    from dfmjax import distributed
+
+    distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)  # before any JAX use
+    import jax
+
     from dfmjax import cache
     from dfmjax.datasets import ShapeDataset
     from dfmjax.errors import DfmError
@@ -80,8 +99,12 @@ def main(argv):
         pairs = pairs[: FLAGS.max_pairs]
     preflight(ds, pairs)
     matcher = Matcher.from_checkpoint(FLAGS.checkpoint, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step)
+    dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
     res = evaluate(matcher, ds, pairs, geodesics=FLAGS.geodesics, refine=FLAGS.k_refine > 0,
-                   save_maps=FLAGS.save_maps, workers=FLAGS.workers)
+                   save_maps=FLAGS.save_maps, workers=FLAGS.workers, devices=jax.local_devices() if dp else None,
+                   shard_processes=distributed.is_multiprocess(), progress=distributed.is_primary())
+    if not distributed.is_primary():
+        return
     res["checkpoint"] = os.path.abspath(FLAGS.checkpoint)
     res["data_root"] = os.path.abspath(FLAGS.data_root)
     res["pairs"] = FLAGS.pairs

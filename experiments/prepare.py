@@ -3,6 +3,11 @@ r"""Pre-compute (and cache) what a dataset needs: eigenbases, and exact geodesic
 Usage:
   python experiments/prepare.py --data_root ../shared/data/FAUST_r --k 128 --geodesics test --workers 2
 
+  python experiments/prepare.py --data_root ../shared/data/FAUST_r --perturb_out runs/faust_perturbed \
+      --perturb_kinds noise,holes --perturb_levels 1,3,5
+
+writes a perturbed copy of a dataset first (dfmjax.perturb_dataset) and prepares that copy.
+
 Everything lands in the content-keyed cache (--cache_dir, $DFMJAX_CACHE or
 ~/.cache/dfmjax), written atomically, so concurrent or interrupted runs are safe
 and a second run is instant.
@@ -27,6 +32,11 @@ flags.DEFINE_enum("geodesics", "none", ["none", "test", "train", "all"],
 flags.DEFINE_bool("landmark_rows", False, "Also pre-compute full geodesic rows from every landmark vertex (slow).")
 flags.DEFINE_integer("workers", 1, "Processes (default 1; use the number of cores for a big dataset).")
 flags.DEFINE_string("cache_dir", None, "Cache directory.")
+flags.DEFINE_string("perturb_out", None, "Write a perturbed copy of --data_root here (same layout, dropped landmarks "
+                    "masked: see dfmjax/perturb_dataset.py), then prepare that copy.")
+flags.DEFINE_list("perturb_kinds", None, "Perturbation kinds for --perturb_out (default: all of dfmjax.perturb.KINDS).")
+flags.DEFINE_list("perturb_levels", ["1", "2", "3", "4", "5"], "Perturbation levels (1..5) for --perturb_out.")
+flags.DEFINE_integer("perturb_seed", 0, "Seed of the perturbations for --perturb_out.")
 
 
 def _basis_job(args):
@@ -68,6 +78,15 @@ def main(argv):
     if FLAGS.cache_dir:
         cache.set_cache_dir(FLAGS.cache_dir)
     ds = ShapeDataset(FLAGS.data_root)
+    if FLAGS.perturb_out:
+        from dfmjax.perturb_dataset import write_perturbed_dataset
+
+        if not all(v.strip().isdigit() for v in FLAGS.perturb_levels):
+            raise DfmError("--perturb_levels must be integers in 1..5")
+        root = write_perturbed_dataset(FLAGS.data_root, FLAGS.perturb_out, kinds=FLAGS.perturb_kinds or None,
+                                       levels=[int(v) for v in FLAGS.perturb_levels], seed=FLAGS.perturb_seed)
+        print(f"perturbed copy: {root} (train.txt: the source's training shapes and their levels 1-3)")
+        ds = ShapeDataset(root)
     for n in ds.names:  # validate every mesh first: one clear error, nothing half-done
         ds.mesh(n)
     t0 = time.time()

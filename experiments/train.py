@@ -8,6 +8,26 @@ the steps the uninterrupted run would have taken (same pairs, same
 augmentation). A workdir that holds a run with another config is refused.
 
 Every flag below overrides the config file's value when given.
+
+Several devices / several hosts (see dfmjax/distributed.py):
+  On a machine with several accelerators the batch of pairs is sharded over all of
+  them by default (--data_parallel; --nodata_parallel for one device). The global
+  batch stays --batch_pairs (it must be divisible by the device count across
+  processes; in one process the mesh shrinks to the largest divisor), parameters
+  are replicated and the compiler averages the gradients, so the loss curve is the
+  single-device one up to float reassociation.
+
+  N processes (e.g. one per host), started alike with their own rank:
+    python experiments/train.py --config ... --workdir /shared/runs/x \
+        --coordinator_address host0:12345 --num_processes N --process_id I
+  (host0:12345 = an address of process 0 that every process can reach; the workdir
+  should be on storage all processes see: orbax writes one checkpoint with all of
+  them taking part; process 0 alone writes the history and the log.) Each process
+  feeds only its share of every batch to its devices. On CPU the
+  collectives run over gloo. To try it on one CPU machine with simulated devices:
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 NPROC=8 python experiments/train.py ...
+  (NPROC sizes XLA's CPU thread pool; with fewer threads than 2 x the simulated
+  devices the step's collectives can deadlock.)
 """
 
 import dataclasses
@@ -34,6 +54,10 @@ flags.DEFINE_integer("val_every", 500, "Score a few training-split pairs every N
 flags.DEFINE_integer("stop_at", None, "Stop after this step (the schedule still targets --steps).")
 flags.DEFINE_float("watchdog", 900.0, "Exit with status 3 if no step finishes for this many seconds (0: off).")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory (default $DFMJAX_CACHE or ~/.cache/dfmjax).")
+flags.DEFINE_bool("data_parallel", None, "Shard each batch of pairs over all devices (default: on when several exist).")
+flags.DEFINE_string("coordinator_address", None, "host:port of process 0, for a multi-process run (jax.distributed).")
+flags.DEFINE_integer("num_processes", None, "Number of processes of a multi-process run.")
+flags.DEFINE_integer("process_id", None, "This process's rank, 0..num_processes-1.")
 
 
 def build_config():
@@ -50,6 +74,9 @@ def build_config():
 
 
 def main(argv):
+    from dfmjax import distributed
+
+    distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)  # before any JAX use
     from dfmjax import cache
     from dfmjax.datasets import ShapeDataset
     from dfmjax.errors import DfmError
@@ -74,8 +101,10 @@ def main(argv):
         stop_at=FLAGS.stop_at,
         watchdog_s=FLAGS.watchdog,
         val_fn=val_fn,
+        data_parallel=FLAGS.data_parallel,
     )
-    print(f"done: checkpoints in {os.path.join(FLAGS.workdir, 'checkpoints')}")
+    if distributed.is_primary():
+        print(f"done: checkpoints in {os.path.join(FLAGS.workdir, 'checkpoints')}")
 
 
 if __name__ == "__main__":

@@ -1,11 +1,13 @@
-"""Subprocess worker of tests/test_distributed.py (and benchmarks/bench_scaling.py).
+"""Subprocess worker of tests/test_distributed.py.
 
 JAX fixes its device count when it starts, so every scenario that needs several
 (simulated) devices or several processes runs here, in a fresh interpreter:
 
   python tests/_dist_worker.py sim --family DIR --out DIR [--steps N]
-      (run with XLA_FLAGS=--xla_force_host_platform_device_count=2): trains the same
-      run twice, single-device and data-parallel over both devices, and evaluates the
+      (in the environment of dfmjax.distributed.simulated_cpu_env(2): 2 simulated CPU
+      devices, NPROC raised so their collectives cannot starve): trains the same
+      run twice, single-device and data-parallel over both devices (stopped after step 1
+      and resumed), and evaluates the
       single-device parameters unsharded and over both devices. Writes
       params_single.npz, params_dp.npz, losses.json, eval_single.pkl, eval_dp.pkl,
       maps_single/ under --out.
@@ -15,9 +17,6 @@ JAX fixes its device count when it starts, so every scenario that needs several
       gloo collectives): trains data-parallel over the 2-process mesh, then evaluates the
       sim run's single-device checkpoint with the pairs split over the processes.
       Process 0 writes params_mp.npz, eval_mp.pkl and maps_mp/ under --out.
-
-  python tests/_dist_worker.py steps --family DIR --out FILE --steps N
-      training steps/s on all (simulated) devices (benchmark), JSON to FILE.
 
 Everything is tiny (714-vertex template family, DiffusionNet width 16) so each
 scenario compiles a handful of functions and runs in well under a minute.
@@ -83,6 +82,13 @@ def _quiet():
     logging.set_verbosity(logging.ERROR)
 
 
+_T0 = time.time()
+
+
+def _tick(what: str) -> None:
+    print(f"[{time.time() - _T0:6.1f} s] {what}", file=sys.stderr, flush=True)
+
+
 def cmd_sim(a):
     import jax
     import numpy as np
@@ -96,23 +102,30 @@ def cmd_sim(a):
     cfg = tiny_config(a.family, a.steps)
     ds = ShapeDataset(a.family)
     bank = build_bank(ds, ds.split("train"), cfg.model, progress=False)
+    _tick("bank")
     logs = {}
     out = {}
     for mode, dp in (("single", False), ("dp", True)):
         lines = []
-        params, hist = train(cfg, os.path.join(a.out, f"run_{mode}"), ckpt_every=a.steps, log_every=1,
-                             watchdog_s=0, progress=False, bank=bank, data_parallel=dp, log=lines.append)
+        kw = dict(ckpt_every=a.steps, log_every=1, watchdog_s=0, progress=False, bank=bank, data_parallel=dp,
+                  log=lines.append)
+        if dp:  # killed after step 1, resumed: exercises restore_replicated too
+            train(cfg, os.path.join(a.out, f"run_{mode}"), stop_at=1, **kw)
+        params, hist = train(cfg, os.path.join(a.out, f"run_{mode}"), **kw)
         np.savez(os.path.join(a.out, f"params_{mode}.npz"), **flat_params(params))
         logs[mode] = lines
         out[mode] = params
+        _tick(f"train {mode}")
     with open(os.path.join(a.out, "losses.json"), "w") as f:
         json.dump({m: [json.loads(l) for l in open(os.path.join(a.out, f"run_{m}", "history.jsonl"))] for m in logs}
                   | {"logs": logs}, f)
     matcher = make_matcher(cfg, out["single"])
     with open(os.path.join(a.out, "eval_single.pkl"), "wb") as f:
         pickle.dump(run_eval(matcher, ds, save_maps=os.path.join(a.out, "maps_single")), f)
+    _tick("eval single")
     with open(os.path.join(a.out, "eval_dp.pkl"), "wb") as f:
         pickle.dump(run_eval(matcher, ds, devices=jax.local_devices()), f)
+    _tick("eval devices")
 
 
 def cmd_mp(a):
@@ -146,45 +159,9 @@ def cmd_mp(a):
     print(f"process {jax.process_index()}: done", flush=True)
 
 
-def cmd_steps(a):
-    import jax
-    import numpy as np
-
-    from dfmjax import distributed as dist
-    from dfmjax.batching import build_bank
-    from dfmjax.datasets import ShapeDataset
-    from dfmjax.train import batch_for_step, make_optimizer, init_params
-
-    _quiet()
-    cfg = tiny_config(a.family, a.steps)
-    ds = ShapeDataset(a.family)
-    bank = build_bank(ds, ds.split("train"), cfg.model, progress=False)
-    opt = make_optimizer(cfg)
-    rec0 = {k: v[0] for k, v in bank.records.items()}
-    params = init_params(jax.random.PRNGKey(cfg.seed), cfg.model, rec0)
-    opt_state = opt.init(params)
-    mesh = dist.data_mesh()
-    step_fn = dist.make_sharded_train_step(cfg, opt, mesh)
-    params, opt_state = dist.replicate((params, opt_state), mesh)
-    key = jax.random.PRNGKey(0)
-    batches = [dist.shard_batch(batch_for_step(bank, cfg, s), mesh, cfg.batch_pairs) for s in range(a.steps + 1)]
-    t0 = time.perf_counter()
-    params, opt_state, loss = step_fn(params, opt_state, *batches[0], key)
-    jax.block_until_ready(loss)
-    t1 = time.perf_counter()
-    for s in range(1, a.steps + 1):
-        params, opt_state, loss = step_fn(params, opt_state, *batches[s], jax.random.fold_in(key, s))
-    jax.block_until_ready(loss)
-    t2 = time.perf_counter()
-    with open(a.out, "w") as f:
-        json.dump({"devices": jax.device_count(), "batch_pairs": cfg.batch_pairs, "steps": a.steps,
-                   "compile_and_first_step_s": t1 - t0, "steps_per_s": a.steps / (t2 - t1),
-                   "final_loss": float(loss)}, f)
-
-
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("mode", choices=["sim", "mp", "steps"])
+    p.add_argument("mode", choices=["sim", "mp"])
     p.add_argument("--family", required=True)
     p.add_argument("--out", required=True)
     p.add_argument("--steps", type=int, default=3)
@@ -192,7 +169,7 @@ def main():
     p.add_argument("--process_id", type=int, default=0)
     p.add_argument("--num_processes", type=int, default=2)
     a = p.parse_args()
-    {"sim": cmd_sim, "mp": cmd_mp, "steps": cmd_steps}[a.mode](a)
+    {"sim": cmd_sim, "mp": cmd_mp}[a.mode](a)
 
 
 if __name__ == "__main__":
