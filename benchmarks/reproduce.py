@@ -56,6 +56,8 @@ flags.DEFINE_string("data_root", os.path.join("..", "shared", "data", "FAUST_r")
 flags.DEFINE_integer("max_pairs", 0, "Evaluate this many of the 380 ordered test pairs (evenly spaced; 0: all).")
 flags.DEFINE_integer("baseline_pairs", -1, "How many of those pairs the axiomatic rows use (-1: all, 0: none).")
 flags.DEFINE_integer("pyfm_pairs", 10, "How many of those pairs the pyFM row uses (0: none).")
+flags.DEFINE_bool("use_latest", False, "Evaluate the workdir's latest checkpoint even if its run stopped before "
+                  "its last step (recorded as partial in the JSON) instead of resuming the training.")
 flags.DEFINE_bool("learned", True, "Evaluate the learned model (--nolearned: baselines only, no checkpoint needed).")
 flags.DEFINE_enum("geodesics", "exact", ["exact", "dijkstra"], "exact (MMP) or dijkstra (APPROXIMATE, labelled).")
 flags.DEFINE_integer("workers", 1, "Processes for exact geodesic rows.")
@@ -145,9 +147,11 @@ def ensure_trained(workdir, config_path):
     from dfmjax.train import train
 
     state = finished_step(workdir)
-    if state is not None and state[0] is not None and state[0] >= state[1]:
-        log(f"[train] reusing the finished run in {workdir} (step {state[0]})")
-        return {"workdir": workdir, "reused": True, "step": state[0], "train_wall_s": 0.0, **_run_info(workdir)}
+    if state is not None and state[0] is not None and (state[0] >= state[1] or FLAGS.use_latest):
+        partial = state[0] < state[1]
+        log(f"[train] reusing the {'PARTIAL' if partial else 'finished'} run in {workdir} (step {state[0]} of {state[1]})")
+        return {"workdir": workdir, "reused": True, "step": state[0], "partial": partial, "train_wall_s": 0.0,
+                **_run_info(workdir)}
     cfg = cli.load_config_file(config_path)
     if FLAGS["data_root"].present or not cfg.data_root:
         cfg = dataclasses.replace(cfg, data_root=FLAGS.data_root)

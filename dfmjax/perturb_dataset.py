@@ -303,26 +303,33 @@ def landmark_masks(dataset: ShapeDataset, name: str) -> Tuple[np.ndarray, np.nda
     return out[0], out[1]
 
 
-def masked_ground_truth(dataset: ShapeDataset, src: str, tgt: str, kind: str) -> GroundTruth:
+def masked_ground_truth(dataset: ShapeDataset, src: str, tgt: str, kind: str,
+                        rows: Optional[np.ndarray] = None) -> GroundTruth:
     """:meth:`ShapeDataset.ground_truth` restricted to the rows real on both sides.
 
     ``kind``: ``"direct"`` (``src.vts`` rows with ``tgt.vts``, kept where both
     masks are 1), ``"symmetric"`` (``src.vts`` with ``tgt.sym.vts``) or
-    ``"self_symmetry"`` (``src.vts`` with ``src.sym.vts``). Returns
-    ``GroundTruth(src (K,), tgt (K,), kind)``, 0-based, ``K <= L``.
+    ``"self_symmetry"`` (``src.vts`` with ``src.sym.vts``). ``rows``: optional
+    ``(L,) bool``, score only these template rows (e.g. a fixed random subset).
+    Returns ``GroundTruth(src (K,), tgt (K,), kind)``, 0-based, ``K <= L``.
     """
     gt = dataset.ground_truth(src, tgt, kind)
     ms_vts, ms_sym = landmark_masks(dataset, src)
     mt_vts, mt_sym = landmark_masks(dataset, tgt)
     keep = ms_vts & {"direct": mt_vts, "symmetric": mt_sym, "self_symmetry": ms_sym}[kind]
+    if rows is not None:
+        rows = np.asarray(rows, dtype=bool)
+        if rows.shape != keep.shape:
+            raise DfmError(f"rows mask has shape {rows.shape}, the ground truth has {keep.shape[0]} rows")
+        keep = keep & rows
     return GroundTruth(gt.src[keep], gt.tgt[keep], kind)
 
 
 def masked_landmark_errors(p2p_ab: np.ndarray, dataset: ShapeDataset, src: str, tgt: str, kind: str,
-                           geo_b) -> np.ndarray:
+                           geo_b, rows: Optional[np.ndarray] = None) -> np.ndarray:
     """Per-landmark normalised geodesic errors ``(K,) float64`` (NOT x100) of the point map
-    ``p2p_ab`` (``(n_src,)`` indices into ``tgt``) on the rows real on both shapes;
-    ``geo_b``: a :class:`dfmjax.geodesic.GeodesicDistances` of the target."""
+    ``p2p_ab`` (``(n_src,)`` indices into ``tgt``) on the rows real on both shapes (and in
+    ``rows`` when given); ``geo_b``: a :class:`dfmjax.geodesic.GeodesicDistances` of the target."""
     from dfmjax.metrics import landmark_errors
 
-    return landmark_errors(p2p_ab, masked_ground_truth(dataset, src, tgt, kind), geo_b)
+    return landmark_errors(p2p_ab, masked_ground_truth(dataset, src, tgt, kind, rows), geo_b)

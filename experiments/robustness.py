@@ -72,6 +72,10 @@ flags.DEFINE_bool("same_base_pairs", False, "Also match a source to perturbed co
 flags.DEFINE_integer("max_sources", 0, "Use only the first N clean test horses as sources (0: all).")
 flags.DEFINE_integer("k_refine", 100, "ZoomOut's final basis size (0: raw maps only).")
 flags.DEFINE_integer("zoomout_step", 1, "ZoomOut's basis increment.")
+flags.DEFINE_integer("max_landmarks", 1000,
+                     "Score a fixed random subset of this many template landmark rows (the same rows on every "
+                     "shape and pair; an unbiased estimate of the all-row mean that bounds the exact-geodesic "
+                     "cost of bad maps); 0: all rows (TOSCA: 5000).")
 flags.DEFINE_enum("geodesics", "exact", ["exact", "dijkstra"], "exact (MMP) or dijkstra (APPROXIMATE, labelled).")
 flags.DEFINE_integer("workers", 1, "Processes for exact geodesic rows.")
 flags.DEFINE_integer("fig_level", 3, "Perturbation level shown in the figure.")
@@ -229,7 +233,19 @@ def _read_jsonl(path):
     return out
 
 
-def _evaluate(matcher, ds, pairs, cache_path, keep=()):
+def _score_rows(n_rows):
+    """``(L,) bool``: the template rows scored (--max_landmarks of them, drawn once from --seed)."""
+    import numpy as np
+
+    rows = np.zeros(n_rows, bool)
+    if FLAGS.max_landmarks <= 0 or FLAGS.max_landmarks >= n_rows:
+        rows[:] = True
+    else:
+        rows[np.random.default_rng([FLAGS.seed, 1234]).choice(n_rows, FLAGS.max_landmarks, replace=False)] = True
+    return rows
+
+
+def _evaluate(matcher, ds, pairs, cache_path, keep=(), rows=None):
     """Score every (source, target) pair not yet in ``cache_path``; returns all records."""
     import numpy as np
     from tqdm import tqdm
@@ -269,7 +285,7 @@ def _evaluate(matcher, ds, pairs, cache_path, keep=()):
                         continue
                     rec[stage] = {}
                     for gt_kind, w in (("direct", "direct_ab"), ("symmetric", "symmetric_ab")):
-                        e = masked_landmark_errors(maps[w], ds, s, t, gt_kind, geo)
+                        e = masked_landmark_errors(maps[w], ds, s, t, gt_kind, geo, rows)
                         rec[stage][gt_kind] = float(100 * e.mean()) if len(e) else None
                         rec[f"n_{gt_kind}"] = int(len(e))
                 rec["time_s"] = time.time() - t0
@@ -324,8 +340,9 @@ def _markdown(res, meta):
         "",
         f"Command: `{meta['command']}`  ",
         f"Written {meta['timestamp']}; checkpoint step {meta['checkpoint_step']}; "
-        f"{meta['geodesics']} geodesics; errors x100 (mean geodesic error / sqrt(target area)), "
-        "scored on the landmark rows real on both shapes.",
+        f"{meta['geodesics']} geodesics; errors x100 (mean geodesic error / sqrt(target area)) over "
+        f"{meta['scored_rows']} of the {meta['n_landmarks']} template landmark rows (a fixed random subset when "
+        "fewer), each pair scored on those of them real on both shapes.",
         "",
         "| targets | pairs | direct raw | direct ZoomOut | symmetric raw | symmetric ZoomOut | paper direct | paper symmetric |",
         "|---|---|---|---|---|---|---|---|",
@@ -361,7 +378,7 @@ def _markdown(res, meta):
               f"{meta['eval_pair_seconds_total']:.0f} s. Machine: {meta['machine']}.",
               "", "## Setting and why numbers differ from the paper's", "",
               f"- Training: {meta['n_train_shapes']} shapes ({', '.join(meta['train_horses'])} clean + levels "
-              f"{meta['train_levels']} of every kind), {meta['steps']} steps of {meta['batch_pairs']} pairs, backbone "
+              f"{[lv for lv in meta['train_levels'] if lv in meta['levels']]} of {', '.join(meta['kinds'])}), {meta['steps']} steps of {meta['batch_pairs']} pairs, backbone "
               f"{meta['backbone']} (the paper: KPConv, 10,000 steps, on a GPU). Ground-truth maps of training pairs use "
               f"the {meta['train_gt_rows']} of {meta['n_landmarks']} landmark rows kept on every training shape.",
               f"- Test: {meta['n_test_shapes']} shapes; sources: {', '.join(meta['sources'])}; perturbed targets: "
@@ -497,10 +514,12 @@ def main(argv):
                        "horse (or --same_base_pairs)")
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step)
     tag = content_key(np.zeros(0), step=int(step), train=cfg.identity(), k_refine=FLAGS.k_refine,
-                      zoomout_step=FLAGS.zoomout_step, geodesics=FLAGS.geodesics, data=manifest["params"])[:16]
+                      zoomout_step=FLAGS.zoomout_step, geodesics=FLAGS.geodesics, data=manifest["params"],
+                      max_landmarks=FLAGS.max_landmarks)[:16]
+    rows = _score_rows(len(ds.landmarks(sources[0])))
     cache_path = os.path.join(workdir, "eval", f"{tag}.jsonl")
     print(f"[eval] {len(pairs)} pairs from {len(sources)} source(s); per-pair cache {cache_path}", flush=True)
-    recs = _evaluate(matcher, ds, pairs, cache_path, keep=set(sources))
+    recs = _evaluate(matcher, ds, pairs, cache_path, keep=set(sources), rows=rows)
     wall["eval"] = time.time() - t0
     stages = ["raw"] + (["zoomout"] if FLAGS.k_refine > cfg.model.k else [])
     res = _aggregate(recs, stages, kinds, levels)
@@ -530,6 +549,7 @@ def main(argv):
         n_test_shapes=len(ds.split("test")), n_landmarks=len(ds.landmarks(horses[0])), train_gt_rows=gt_rows,
         sources=sources, targets=FLAGS.targets, same_base_pairs=FLAGS.same_base_pairs, geodesics=FLAGS.geodesics,
         k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step, stages=stages, eval_cache=cache_path,
+        scored_rows=int(rows.sum()),
         n_rejected=len(manifest["rejected"]), rejected=manifest["rejected"],
         distortion={n: s["distortion"] for n, s in shapes.items() if s["kind"]},
         kept_landmarks={n: [s["kept_vts"], s["kept_sym"]] for n, s in shapes.items() if s["kind"]},
