@@ -21,6 +21,9 @@ import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+
+from _common import run_info, write_result  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -128,15 +131,10 @@ def main(argv=None):
         pairs_per_s=results[-1]["jax_pairs_per_s"],
         command=" ".join([os.path.basename(sys.executable)] + sys.argv),
         timestamp=datetime.datetime.now().isoformat(timespec="seconds"),
-        jax_version=jax.__version__,
-        machine=dict(platform=platform.platform(), cpus=os.cpu_count(), backend=jax.default_backend()),
+        **{k: v for k, v in run_info().items() if k in ("jax_version", "machine")},
         load_average=os.getloadavg(),
     )
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(res, f, indent=2)
-    print("wrote", a.out)
-    return res
+    return write_result(a.out, res)
 
 
 if __name__ == "__main__":

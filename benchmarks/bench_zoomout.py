@@ -38,6 +38,9 @@ import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+
+from _common import run_info, write_result  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -252,8 +255,7 @@ def main(argv=None):
         started=started,
         finished=datetime.datetime.now().isoformat(timespec="seconds"),
         wall_s=time.time() - t_start,
-        jax_version=jax.__version__,
-        machine=dict(platform=platform.platform(), cpus=os.cpu_count(), backend=jax.default_backend()),
+        **{k: v for k, v in run_info().items() if k in ("jax_version", "machine")},
         load_average_end=os.getloadavg(),
     )
     print(
@@ -261,11 +263,7 @@ def main(argv=None):
         f"roofline fraction {res['roofline_fraction']:.2f}   error ours {res['error_ours']:.3f}  "
         f"pyFM {res['error_pyfm']:.3f}  init {res['error_init']:.2f}  (x100, {a.geodesic} geodesics)"
     )
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(res, f, indent=2)
-    print("wrote", a.out)
-    return res
+    return write_result(a.out, res)
 
 
 if __name__ == "__main__":

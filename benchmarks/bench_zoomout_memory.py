@@ -35,6 +35,9 @@ import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+
+from _common import run_info, write_result  # noqa: E402
 
 
 def trisect(vertices: np.ndarray, faces: np.ndarray):
@@ -167,18 +170,13 @@ def main(argv=None):
         started=started,
         finished=datetime.datetime.now().isoformat(timespec="seconds"),
         wall_s=time.time() - t_all,
-        jax_version=jax.__version__,
-        machine=dict(platform=platform.platform(), cpus=os.cpu_count(), backend=jax.default_backend()),
+        **{k: v for k, v in run_info().items() if k in ("jax_version", "machine")},
     )
     print(
         f"ZoomOut {n_a} x {n_b}, {a.k_start}->{a.k_end} step {a.step}: first call {first_s:.1f}s, run {run_s:.1f}s; "
         f"peak RSS {peak:.0f} MB (before ZoomOut {rss_before:.0f} MB); eigensolve child peak {child_rss:.0f} MB"
     )
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(res, f, indent=2)
-    print("wrote", a.out)
-    return res
+    return write_result(a.out, res)
 
 
 if __name__ == "__main__":

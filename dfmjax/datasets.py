@@ -36,7 +36,7 @@ from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, load_mesh, total_area
 from dfmjax.spectral import Basis, fmap_from_landmarks, laplacian_basis
 
-__all__ = ["ShapeDataset", "GroundTruth", "read_vts", "read_pairs", "MESH_EXTENSIONS"]
+__all__ = ["ShapeDataset", "GroundTruth", "read_vts", "read_mask", "read_pairs", "MESH_EXTENSIONS"]
 
 MESH_EXTENSIONS = (".off", ".ply", ".obj")
 
@@ -65,6 +65,24 @@ def read_vts(path: str, n_vertices: Optional[int] = None, expected_len: Optional
             f"{path}: vertex index out of range 1..{n_vertices} (found {idx.min() + 1}..{idx.max() + 1})"
         )
     return idx
+
+
+def read_mask(path: str, expected_len: int) -> np.ndarray:
+    """A landmark mask file (one 0/1 per line, beside its ``.vts``) as ``(L,) bool``.
+
+    Perturbed shapes (holes) lose landmarks; their ``.vts`` keep every line (so
+    rows stay paired across shapes) and ``<name>.mask`` / ``<name>.sym.mask`` mark
+    with 0 the lines that are no real landmark. Raises :class:`DfmError` on a bad file.
+    """
+    try:
+        vals = np.loadtxt(path, dtype=np.float64, ndmin=1)
+    except Exception as e:
+        raise DfmError(f"{path}: cannot parse landmark mask ({e})") from None
+    if vals.ndim != 1 or len(vals) != expected_len:
+        raise DfmError(f"{path}: landmark mask has {vals.size} lines, expected {expected_len} (as its .vts)")
+    if not np.all((vals == 0) | (vals == 1)):
+        raise DfmError(f"{path}: landmark mask must hold only 0 and 1")
+    return vals.astype(bool)
 
 
 def read_pairs(path: str) -> List[Tuple[str, str]]:
@@ -186,26 +204,46 @@ class ShapeDataset:
         """``(L,) int64`` vertex of each mirrored template landmark (``corres/<name>.sym.vts``)."""
         return self._vts(name, ".sym.vts")
 
+    @functools.lru_cache(maxsize=None)
+    def landmark_mask(self, name: str, sym: bool = False) -> np.ndarray:
+        """``(L,) bool``: which lines of ``<name>.vts`` (``sym``: ``.sym.vts``) are real
+        landmarks; all True unless a ``.mask`` / ``.sym.mask`` file says otherwise."""
+        lm = self.sym_landmarks(name) if sym else self.landmarks(name)
+        path = os.path.join(self.corres_dir, name + (".sym.mask" if sym else ".mask"))
+        return read_mask(path, len(lm)) if os.path.isfile(path) else np.ones(len(lm), bool)
+
     def has_symmetry(self, name: str) -> bool:
         return os.path.isfile(os.path.join(self.corres_dir, name + ".sym.vts"))
 
     # ---- ground truth -------------------------------------------------------------
-    def ground_truth(self, src: str, tgt: str, kind: str) -> GroundTruth:
+    def ground_truth(self, src: str, tgt: str, kind: str, rows: Optional[np.ndarray] = None) -> GroundTruth:
         """Landmark pairs for the map ``src -> tgt`` of the given kind.
 
         ``kind``: ``"direct"`` (``src.vts`` with ``tgt.vts``), ``"symmetric"``
         (``src.vts`` with ``tgt.sym.vts``) or ``"self_symmetry"`` (``src.vts``
-        with ``src.sym.vts``; ``tgt`` must equal ``src``).
+        with ``src.sym.vts``; ``tgt`` must equal ``src``). Lines masked out on
+        either side (:meth:`landmark_mask`) are dropped; ``rows`` (``(L,) bool``)
+        optionally keeps only some template lines.
         """
         if kind == "direct":
-            return GroundTruth(self.landmarks(src), self.landmarks(tgt), kind)
-        if kind == "symmetric":
-            return GroundTruth(self.landmarks(src), self.sym_landmarks(tgt), kind)
-        if kind == "self_symmetry":
+            s, t, mt = self.landmarks(src), self.landmarks(tgt), self.landmark_mask(tgt)
+        elif kind == "symmetric":
+            s, t, mt = self.landmarks(src), self.sym_landmarks(tgt), self.landmark_mask(tgt, sym=True)
+        elif kind == "self_symmetry":
             if src != tgt:
                 raise ValueError("self_symmetry ground truth needs src == tgt")
-            return GroundTruth(self.landmarks(src), self.sym_landmarks(src), kind)
-        raise ValueError(f"unknown ground-truth kind {kind!r}")
+            s, t, mt = self.landmarks(src), self.sym_landmarks(src), self.landmark_mask(src, sym=True)
+        else:
+            raise ValueError(f"unknown ground-truth kind {kind!r}")
+        keep = self.landmark_mask(src) & mt
+        if rows is not None:
+            rows = np.asarray(rows, dtype=bool)
+            if rows.shape != keep.shape:
+                raise DfmError(f"rows mask has shape {rows.shape}, the ground truth has {keep.shape[0]} rows")
+            keep = keep & rows
+        if keep.all():
+            return GroundTruth(s, t, kind)
+        return GroundTruth(s[keep], t[keep], kind)
 
     def gt_fmap(self, src: str, tgt: str, kind: str, k: int) -> np.ndarray:
         """Ground-truth functional map ``C_src->tgt`` ``(k, k) float64`` (SPEC.md formula)."""

@@ -48,6 +48,7 @@ class PreparedShape(NamedTuple):
     evecs: np.ndarray  # (N_pad, K) float32, zero rows on padding
     evals: np.ndarray  # (K,) float32
     mask: np.ndarray  # (N_pad,) float32
+    mass: np.ndarray  # (N_pad,) float32 lumped vertex areas of the unit-area shape, 0 on padding
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,7 +122,9 @@ class Matcher:
         evecs[: mesh.n_vertices] = basis.evecs
         mask = np.zeros(n_pad, np.float32)
         mask[: mesh.n_vertices] = 1
-        return PreparedShape(mesh.name, mesh.n_vertices, record, evecs, basis.evals.astype(np.float32), mask)
+        mass = np.zeros(n_pad, np.float32)
+        mass[: mesh.n_vertices] = basis.mass
+        return PreparedShape(mesh.name, mesh.n_vertices, record, evecs, basis.evals.astype(np.float32), mask, mass)
 
     def descriptors(self, shape: PreparedShape):
         """Spectral descriptors ``(F̂1, F̂2)``, each ``(k, D)``, of a prepared shape."""
@@ -134,18 +137,20 @@ class Matcher:
         if key not in self._pair_jit:
             k, lam, k_end, step = self.model.k, self.model.lam, self.k_refine, self.zoomout_step
 
-            def fn(desc_a, desc_b, evals_a, evals_b, evecs_a, evecs_b, mask_a, mask_b):
+            def fn(desc_a, desc_b, evals_a, evals_b, evecs_a, evecs_b, mask_a, mask_b, mass_a, mass_b):
                 maps = six_fmaps(desc_a[0], desc_a[1], desc_b[0], desc_b[1], evals_a[:k], evals_b[:k], lam)
-                ev = {"a": (evecs_a, mask_a), "b": (evecs_b, mask_b)}
+                ev = {"a": (evecs_a, mask_a, mass_a), "b": (evecs_b, mask_b, mass_b)}
                 raw, refined = {}, {}
                 for name in which:
                     field, src, tgt = _p2p_spec(name)
                     C = getattr(maps, field)
-                    (e_src, m_src), (e_tgt, m_tgt) = ev[src], ev[tgt]
+                    (e_src, m_src, _), (e_tgt, m_tgt, w_tgt) = ev[src], ev[tgt]
                     # p2p from C_src->tgt sends tgt vertices to src vertices.
                     raw[name] = p2p_from_fmap(C, e_src, e_tgt, mask_a=m_src)
                     if refine:
-                        _, refined[name] = zoomout(C, e_src, e_tgt, k_end=k_end, step=step, mask_a=m_src, mask_b=m_tgt)
+                        # mass-weighted refit, as pyFM's mesh ZoomOut
+                        _, refined[name] = zoomout(C, e_src, e_tgt, k_end=k_end, step=step, mass_b=w_tgt,
+                                                   mask_a=m_src, mask_b=m_tgt)
                 return maps, raw, refined
 
             self._pair_jit[key] = jax.jit(fn)
@@ -161,7 +166,7 @@ class Matcher:
         desc_b = self.descriptors(b) if desc_b is None else desc_b
         refine = refine and self.k_refine > self.model.k
         maps, raw, refined = self._pair_fn(which, refine)(
-            desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask
+            desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask, a.mass, b.mass
         )
         n_of = {"a": a.n, "b": b.n}
 

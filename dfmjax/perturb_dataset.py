@@ -50,12 +50,12 @@ import json
 import os
 import sys
 import zlib
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from dfmjax.cache import atomic_write_text
-from dfmjax.datasets import GroundTruth, ShapeDataset
+from dfmjax.datasets import GroundTruth, ShapeDataset, read_mask
 from dfmjax.errors import DfmError
 from dfmjax.mesh import save_off
 
@@ -280,27 +280,10 @@ def write_perturbed_dataset(
 # ----------------------------------------------------------------------------------- masked scoring
 
 
-def read_mask(path: str, expected_len: int) -> np.ndarray:
-    """A ``.mask`` file (one 0/1 per line) as ``(L,) bool``; raises :class:`DfmError` on a bad file."""
-    try:
-        vals = np.loadtxt(path, dtype=np.float64, ndmin=1)
-    except Exception as e:
-        raise DfmError(f"{path}: cannot parse landmark mask ({e})") from None
-    if vals.ndim != 1 or len(vals) != expected_len:
-        raise DfmError(f"{path}: landmark mask has {vals.size} lines, expected {expected_len} (as its .vts)")
-    if not np.all((vals == 0) | (vals == 1)):
-        raise DfmError(f"{path}: landmark mask must hold only 0 and 1")
-    return vals.astype(bool)
-
-
 def landmark_masks(dataset: ShapeDataset, name: str) -> Tuple[np.ndarray, np.ndarray]:
     """``(mask_vts, mask_sym)``, ``(L,) bool`` each: which lines of the shape's ``.vts`` /
     ``.sym.vts`` are real landmarks (all True where no mask file exists)."""
-    out = []
-    for lm, suffix in ((dataset.landmarks(name), ".mask"), (dataset.sym_landmarks(name), ".sym.mask")):
-        path = os.path.join(dataset.corres_dir, name + suffix)
-        out.append(read_mask(path, len(lm)) if os.path.isfile(path) else np.ones(len(lm), bool))
-    return out[0], out[1]
+    return dataset.landmark_mask(name), dataset.landmark_mask(name, sym=True)
 
 
 def masked_ground_truth(dataset: ShapeDataset, src: str, tgt: str, kind: str,
@@ -313,16 +296,7 @@ def masked_ground_truth(dataset: ShapeDataset, src: str, tgt: str, kind: str,
     ``(L,) bool``, score only these template rows (e.g. a fixed random subset).
     Returns ``GroundTruth(src (K,), tgt (K,), kind)``, 0-based, ``K <= L``.
     """
-    gt = dataset.ground_truth(src, tgt, kind)
-    ms_vts, ms_sym = landmark_masks(dataset, src)
-    mt_vts, mt_sym = landmark_masks(dataset, tgt)
-    keep = ms_vts & {"direct": mt_vts, "symmetric": mt_sym, "self_symmetry": ms_sym}[kind]
-    if rows is not None:
-        rows = np.asarray(rows, dtype=bool)
-        if rows.shape != keep.shape:
-            raise DfmError(f"rows mask has shape {rows.shape}, the ground truth has {keep.shape[0]} rows")
-        keep = keep & rows
-    return GroundTruth(gt.src[keep], gt.tgt[keep], kind)
+    return dataset.ground_truth(src, tgt, kind, rows)
 
 
 def masked_landmark_errors(p2p_ab: np.ndarray, dataset: ShapeDataset, src: str, tgt: str, kind: str,

@@ -22,9 +22,11 @@ r"""The robustness experiment (the paper's Section 3.6): TOSCA horses and pertur
    --targets test_horses keeps only copies of the clean test horses), the
    direct and the symmetric point maps, raw and ZoomOut-refined, scored with
    exact geodesics on the target on the landmark rows real on both shapes
-   (dfmjax.perturb_dataset.masked_ground_truth). Each pair's result is appended
-   to <workdir>/eval/<tag>.jsonl (tag: checkpoint step + settings), so an
-   interrupted evaluation resumes where it stopped.
+   (dfmjax.perturb_dataset.masked_ground_truth), among --max_landmarks
+   template rows (a fixed random subset, 1000 of TOSCA's 5000 by default: the
+   exact geodesic rows a bad map needs cost ~0.1 s each here). Each pair's result is appended
+   to <workdir>/eval/<tag>.jsonl (tag: checkpoint step, settings and a hash of
+   the scoring code), so an interrupted evaluation resumes where it stopped.
 5. Outputs: --out_json (all figures, per kind and per kind x level, wall times,
    the command), --out_md (the table beside the paper's four numbers: clean
    1.83 direct / 2.55 symmetric; perturbed 4.56 / 2.75) and --out_png (colour
@@ -233,6 +235,20 @@ def _read_jsonl(path):
     return out
 
 
+def _code_key():
+    """A hash of the code that turns a checkpoint into scores (so cached pair results go stale with it)."""
+    import hashlib
+
+    import dfmjax
+
+    h = hashlib.sha256()
+    pkg = os.path.dirname(os.path.abspath(dfmjax.__file__))
+    for m in ("inference", "fmaps", "pointmaps", "zoomout", "geodesic", "metrics", "perturb_dataset", "model"):
+        with open(os.path.join(pkg, m + ".py"), "rb") as f:
+            h.update(f.read())
+    return h.hexdigest()[:16]
+
+
 def _score_rows(n_rows):
     """``(L,) bool``: the template rows scored (--max_landmarks of them, drawn once from --seed)."""
     import numpy as np
@@ -246,8 +262,7 @@ def _score_rows(n_rows):
 
 
 def _evaluate(matcher, ds, pairs, cache_path, keep=(), rows=None):
-    """Score every (source, target) pair not yet in ``cache_path``; returns all records."""
-    import numpy as np
+    """Score every (source, target) pair not yet in ``cache_path``; returns all records (in ``pairs`` order)."""
     from tqdm import tqdm
 
     from dfmjax.geodesic import GeodesicDistances
@@ -271,13 +286,15 @@ def _evaluate(matcher, ds, pairs, cache_path, keep=(), rows=None):
     bar = tqdm(total=len(todo), desc="pairs", file=sys.stderr, disable=not todo)
     with open(cache_path, "a") as out:
         for t, items in by_target.items():
+            t_target = time.time()  # the target's preparation counts in its first pair's time_s
             geo = GeodesicDistances(ds.mesh(t), mode=FLAGS.geodesics, workers=FLAGS.workers)
             pt, dt = prep(t)
-            for s, group in items:
-                t0 = time.time()
+            for i, (s, group) in enumerate(items):
+                t0 = t_target if i == 0 else time.time()
                 ps, dsrc = prep(s)
                 r = matcher.match_prepared(ps, pt, which=("direct_ab", "symmetric_ab"), refine=refine,
                                            desc_a=dsrc, desc_b=dt)
+                t_match = time.time()
                 base, kind, level = parse_name(t)
                 rec = dict(source=s, target=t, group=group, base=base, kind=kind or "clean", level=level)
                 for stage, maps in (("raw", r.raw), ("zoomout", r.refined)):
@@ -289,6 +306,7 @@ def _evaluate(matcher, ds, pairs, cache_path, keep=(), rows=None):
                         rec[stage][gt_kind] = float(100 * e.mean()) if len(e) else None
                         rec[f"n_{gt_kind}"] = int(len(e))
                 rec["time_s"] = time.time() - t0
+                rec["match_s"], rec["score_s"] = t_match - t0, time.time() - t_match
                 out.write(json.dumps(rec) + "\n")
                 out.flush()
                 done[(s, t)] = rec
@@ -407,11 +425,12 @@ def _render(ax, mesh, colors, title, edges=None):
     ax.add_collection3d(Poly3DCollection(v[f], facecolors=fc, edgecolors="none", zorder=1))
     if edges is not None and len(edges):
         ax.add_collection3d(Line3DCollection(v[edges], colors="k", linewidths=1.0, zorder=5))
-    mid, r = (v.max(0) + v.min(0)) / 2, (v.max(0) - v.min(0)).max() / 2
+    mid, r = (v.max(0) + v.min(0)) / 2, (v.max(0) - v.min(0))[1:].max() / 2  # y, z: the visible plane
     ax.set_xlim(mid[0] - r, mid[0] + r)
     ax.set_ylim(mid[1] - r, mid[1] + r)
     ax.set_zlim(mid[2] - r, mid[2] + r)
-    ax.view_init(elev=12, azim=0)  # TOSCA: z up, y along the body, x left-right: a side view
+    ax.view_init(elev=8, azim=0)  # TOSCA: z up, y along the body, x left-right: a side view
+    ax.set_box_aspect((1, 1, 1), zoom=1.35)
     ax.set_axis_off()
     ax.set_title(title, fontsize=8)
 
@@ -435,10 +454,10 @@ def _figure(matcher, ds, source, targets, path):
     cs = vertex_colors(ms.vertices)
     ps = matcher.prepare(ms)
     cols = len(targets) + 1
-    fig = plt.figure(figsize=(2.2 * cols, 4.6))
+    fig = plt.figure(figsize=(2.3 * cols, 5.0))
     for row, title in ((0, "direct"), (1, "symmetric")):
         ax = fig.add_subplot(2, cols, row * cols + 1, projection="3d")
-        _render(ax, ms, cs, f"source {source}" if row == 0 else "")
+        _render(ax, ms, cs, f"source {source}" if row == 0 else f"{title} maps:\nsource colours")
     for j, t in enumerate(targets):
         mt = ds.mesh(t)
         r = matcher.match_prepared(ps, matcher.prepare(mt), which=("direct_ba", "symmetric_ba"), refine=refine)
@@ -446,8 +465,8 @@ def _figure(matcher, ds, source, targets, path):
         edges = boundary_edges(mt)
         for row, w in ((0, "direct_ba"), (1, "symmetric_ba")):
             ax = fig.add_subplot(2, cols, row * cols + j + 2, projection="3d")
-            _render(ax, mt, cs[maps[w]], (t.replace("__", "\n") if row == 0 else w.split("_")[0]), edges)
-    fig.tight_layout()
+            _render(ax, mt, cs[maps[w]], t.replace("__", "\n") + f" ({w.split('_')[0]})", edges)
+    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.92, wspace=0, hspace=0.12)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
@@ -515,7 +534,7 @@ def main(argv):
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step)
     tag = content_key(np.zeros(0), step=int(step), train=cfg.identity(), k_refine=FLAGS.k_refine,
                       zoomout_step=FLAGS.zoomout_step, geodesics=FLAGS.geodesics, data=manifest["params"],
-                      max_landmarks=FLAGS.max_landmarks)[:16]
+                      max_landmarks=FLAGS.max_landmarks, code=_code_key())[:16]
     rows = _score_rows(len(ds.landmarks(sources[0])))
     cache_path = os.path.join(workdir, "eval", f"{tag}.jsonl")
     print(f"[eval] {len(pairs)} pairs from {len(sources)} source(s); per-pair cache {cache_path}", flush=True)

@@ -141,7 +141,17 @@ def test_masked_scoring_floor(family, perturbed):
     gt = PD.masked_ground_truth(ds, a, b, "direct")
     assert 0 < len(gt.src) < len(ds.landmarks(a))
     assert PD.masked_landmark_errors(p2p, ds, a, b, "direct", geo_b).max() == 0.0
-    assert landmark_errors(p2p, ds.ground_truth(a, b, "direct"), geo_b).mean() > 0.0
+    rows = np.zeros(len(ds.landmarks(a)), bool)
+    rows[::3] = True  # a fixed subset of template rows (the script's --max_landmarks)
+    sub = PD.masked_ground_truth(ds, a, b, "direct", rows)
+    assert 0 < len(sub.src) < len(gt.src) and set(sub.src) <= set(gt.src)
+    # unmasked rows (placeholders taken as real landmarks) would score wrongly
+    from dfmjax.datasets import GroundTruth
+
+    unmasked = GroundTruth(ds.landmarks(a), ds.landmarks(b), "direct")
+    assert landmark_errors(p2p, unmasked, geo_b).mean() > 0.0
+    # ShapeDataset.ground_truth itself honours the masks
+    assert len(ds.ground_truth(a, b, "direct").src) == len(gt.src)
 
 
 def test_script_rejects_bad_split_in_one_line():
