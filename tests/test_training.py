@@ -89,9 +89,11 @@ def test_siamese_branches_separate_weights_same_code(bank, cfg):
     p = init_params(jax.random.PRNGKey(0), cfg.model, {k: v[0] for k, v in bank.records.items()})
     s1 = jax.tree_util.tree_structure(p["feat1"])
     assert s1 == jax.tree_util.tree_structure(p["feat2"])
-    diffs = [float(np.abs(np.asarray(x) - np.asarray(y)).max())
-             for x, y in zip(jax.tree_util.tree_leaves(p["feat1"]), jax.tree_util.tree_leaves(p["feat2"]))]
-    assert all(d > 0 for d in diffs if d is not None)
+    pairs = list(zip(jax.tree_util.tree_leaves(p["feat1"]), jax.tree_util.tree_leaves(p["feat2"])))
+    # every randomly initialised weight matrix differs (biases and diffusion times start
+    # from the same constants in both branches by design)
+    mats = [(np.asarray(x), np.asarray(y)) for x, y in pairs if np.ndim(x) >= 2]
+    assert mats and all(np.abs(x - y).max() > 0 for x, y in mats)
 
 
 def test_matcher_self_symmetry_is_not_identity(family, trained):
