@@ -524,10 +524,7 @@ def main(argv):
     from dfmjax.errors import DfmError
     from dfmjax.geodesic import GeodesicDistances
 
-    if len(argv) > 1:
-        raise DfmError(f"unexpected arguments: {' '.join(argv[1:])}")
-    if FLAGS.cache_dir:
-        dcache.set_cache_dir(FLAGS.cache_dir)
+    cli.start(argv, FLAGS.cache_dir)
     t_start = time.time()
     started = time.strftime("%Y-%m-%dT%H:%M:%S")
     config_path = FLAGS.config

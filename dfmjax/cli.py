@@ -9,7 +9,7 @@ from typing import Callable
 
 from dfmjax.errors import DfmError
 
-__all__ = ["run", "load_config_file", "fail"]
+__all__ = ["run", "start", "load_config_file", "fail"]
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -35,6 +35,16 @@ def run(main: Callable) -> None:
             fail("interrupted", 130)
 
     app.run(wrapped)
+
+
+def start(argv, cache_dir: str = None) -> None:
+    """Common start of every script: refuse stray positional arguments, set the cache dir."""
+    if len(argv) > 1:
+        raise DfmError(f"unexpected arguments: {' '.join(argv[1:])}")
+    if cache_dir:
+        from dfmjax import cache
+
+        cache.set_cache_dir(cache_dir)
 
 
 def load_config_file(path: str):

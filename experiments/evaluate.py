@@ -86,13 +86,10 @@ def main(argv):
     from dfmjax.evaluation import evaluate
     from dfmjax.inference import Matcher
 
-    if len(argv) > 1:
-        raise DfmError(f"unexpected arguments: {' '.join(argv[1:])}")
+    cli.start(argv, FLAGS.cache_dir)
     for f in ("checkpoint", "data_root", "out"):
         if not getattr(FLAGS, f):
             raise DfmError(f"--{f} is required")
-    if FLAGS.cache_dir:
-        cache.set_cache_dir(FLAGS.cache_dir)
     ds = ShapeDataset(FLAGS.data_root)
     pairs = ds.pairs(FLAGS.pairs)
     if FLAGS.max_pairs:

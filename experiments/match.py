@@ -36,8 +36,7 @@ def main(argv):
     from dfmjax.mesh import load_mesh
     from dfmjax.viz import plot_color_transfer, vertex_colors
 
-    if len(argv) > 1:
-        raise DfmError(f"unexpected arguments: {' '.join(argv[1:])}")
+    cli.start(argv)
     for f in ("checkpoint", "source", "target"):
         if not getattr(FLAGS, f):
             raise DfmError(f"--{f} is required")

@@ -75,8 +75,7 @@ def main(argv):
 
     if not FLAGS.data_root:
         raise DfmError("--data_root is required")
-    if FLAGS.cache_dir:
-        cache.set_cache_dir(FLAGS.cache_dir)
+    cli.start(argv, FLAGS.cache_dir)
     ds = ShapeDataset(FLAGS.data_root)
     if FLAGS.perturb_out:
         from dfmjax.perturb_dataset import write_perturbed_dataset

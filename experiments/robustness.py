@@ -489,10 +489,7 @@ def main(argv):
     from dfmjax.inference import Matcher
     from dfmjax.perturb_dataset import parse_name, perturbed_name, read_manifest, write_perturbed_dataset
 
-    if len(argv) > 1:
-        raise DfmError(f"unexpected arguments: {' '.join(argv[1:])}")
-    if FLAGS.cache_dir:
-        cache.set_cache_dir(FLAGS.cache_dir)
+    cli.start(argv, FLAGS.cache_dir)
     horses, train_horses, kinds, levels, train_levels = _check_flags()
     src = ShapeDataset(FLAGS.data_root)
     for h in horses:

@@ -83,12 +83,9 @@ def main(argv):
     from dfmjax.evaluation import make_validation_fn
     from dfmjax.train import train
 
-    if len(argv) > 1:
-        raise DfmError(f"unexpected arguments: {' '.join(argv[1:])}")
+    cli.start(argv, FLAGS.cache_dir)
     if not FLAGS.workdir:
         raise DfmError("--workdir is required")
-    if FLAGS.cache_dir:
-        cache.set_cache_dir(FLAGS.cache_dir)
     cfg = build_config()
     ds = ShapeDataset(cfg.data_root)
     val_fn = make_validation_fn(cfg, ds) if FLAGS.val_every > 0 and cfg.n_val_pairs > 0 else None
