@@ -208,7 +208,9 @@ def load_params(checkpoint: str):
     path = os.path.abspath(checkpoint)
     workdir = path
     step = None
-    if os.path.basename(os.path.dirname(path)) == "checkpoints":
+    # a "<workdir>/checkpoints/<step>" folder (not a workdir that happens to sit in a folder named checkpoints)
+    if (os.path.basename(os.path.dirname(path)) == "checkpoints" and os.path.basename(path).isdigit()
+            and not os.path.isfile(os.path.join(path, "config.json"))):
         workdir, step = os.path.dirname(os.path.dirname(path)), int(os.path.basename(path))
     cfg_path = os.path.join(workdir, "config.json")
     if not os.path.isfile(cfg_path):

@@ -126,3 +126,17 @@ def test_matcher_any_vertex_count(family, trained):
     assert r.raw["direct_ba"].shape == (family.mesh(b).n_vertices,)
     assert r.raw["direct_ab"].max() < family.mesh(b).n_vertices
     assert r.fmaps.direct_mn.shape == (cfg.model.k, cfg.model.k)
+
+
+def test_checkpoint_in_a_folder_named_checkpoints(tmp_path, trained):
+    """A workdir copied under .../checkpoints/<name> (like benchmarks/checkpoints/faust) still loads."""
+    import shutil
+
+    wd, params = trained
+    dst = tmp_path / "checkpoints" / "faust"
+    shutil.copytree(wd, dst)
+    _, loaded, step = load_params(str(dst))
+    for x, y in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(loaded)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    _, _, step2 = load_params(str(dst / "checkpoints" / str(step)))
+    assert step2 == step
