@@ -175,19 +175,11 @@ def _run_info(workdir):
         cfg = TrainConfig.from_dict(json.load(f))
     info = {"backbone": cfg.model.backbone, "backbone_cfg": [list(x) for x in cfg.model.backbone_cfg],
             "steps": cfg.steps, "batch_pairs": cfg.batch_pairs, "k": cfg.model.k, "lam": cfg.model.lam}
-    hist = os.path.join(workdir, "history.jsonl")
-    if os.path.isfile(hist):
-        times = []
-        with open(hist) as f:
-            for line in f:
-                try:
-                    rec = json.loads(line)
-                except ValueError:
-                    continue
-                if "time" in rec:
-                    times.append(rec["time"])
-        if len(times) > 1:
-            info["history_span_s"] = float(times[-1] - times[0])  # first to last logged step (resumes included)
+    from dfmjax.train import history_span_s
+
+    span = history_span_s(workdir)
+    if span is not None:
+        info["history_span_s"] = span  # first to last logged step (resumes included)
     return info
 
 

@@ -383,6 +383,24 @@ def train(
     return params, {"last_loss": float(loss), "last_step": last}
 
 
+def history_span_s(workdir: str) -> Optional[float]:
+    """Seconds between the first and the last logged step of ``<workdir>/history.jsonl``
+    (resumes included), or None when fewer than two steps were logged."""
+    path = os.path.join(workdir, "history.jsonl")
+    if not os.path.isfile(path):
+        return None
+    times = []
+    with open(path) as f:
+        for line in f:
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                continue
+            if "time" in rec:
+                times.append(rec["time"])
+    return float(max(times) - min(times)) if len(times) > 1 else None
+
+
 def _append(path: str, record: Dict[str, Any]) -> None:
     with open(path, "a") as f:
         f.write(json.dumps(record) + "\n")

@@ -182,19 +182,9 @@ def _train(cfg, workdir, ds):
 
 def _history_wall(workdir):
     """Training wall time recorded in history.jsonl (first to last logged step), or None."""
-    path = os.path.join(workdir, "history.jsonl")
-    if not os.path.isfile(path):
-        return None
-    times = []
-    with open(path) as f:
-        for ln in f:
-            try:
-                rec = json.loads(ln)
-            except ValueError:
-                continue
-            if "time" in rec:
-                times.append(rec["time"])
-    return (max(times) - min(times)) if len(times) > 1 else None
+    from dfmjax.train import history_span_s
+
+    return history_span_s(workdir)
 
 
 # ---------------------------------------------------------------------------------------- evaluation
