@@ -55,6 +55,10 @@ flags.DEFINE_bool("full", False, "The paper's full configuration (experiments/co
 flags.DEFINE_string("data_root", os.path.join("..", "shared", "data", "FAUST_r"), "FAUST_r root (off + corres/*.vts).")
 flags.DEFINE_integer("max_pairs", 0, "Evaluate this many of the 380 ordered test pairs (evenly spaced; 0: all).")
 flags.DEFINE_integer("baseline_pairs", -1, "How many of those pairs the axiomatic rows use (-1: all, 0: none).")
+flags.DEFINE_integer("baseline_landmarks", 1000,
+                     "Score the baseline rows on a fixed random subset of this many of the 5000 template "
+                     "landmarks, the same on every pair and method (0: all). Their poor maps need a full exact "
+                     "geodesic row per landmark (~65 ms each); the learned model is always scored on all.")
 flags.DEFINE_integer("pyfm_pairs", 10, "How many of those pairs the pyFM row uses (0: none).")
 flags.DEFINE_bool("use_latest", False, "Evaluate the workdir's latest checkpoint even if its run stopped before "
                   "its last step (recorded as partial in the JSON) instead of resuming the training.")
@@ -273,14 +277,15 @@ class BaselineCache:
             return {k: z[k] for k in z.files}
 
 
-def _score(ds, geo_of, maps, a, b):
-    """Per-landmark errors ``{"<kind>_<stage>": (L,)}`` and means x100 of axiomatic_maps/pyfm_maps output."""
+def _score(ds, geo_of, maps, a, b, rows=None):
+    """Per-landmark errors ``{"<kind>_<stage>": (L,)}`` and means x100 of axiomatic_maps/pyfm_maps output,
+    on the template rows ``rows`` (``(5000,) bool``; None: all)."""
     from dfmjax.metrics import landmark_errors
 
     errs, means = {}, {}
     for kind, m in maps.items():
         tgt = a if kind == "self_symmetry" else b
-        gt = ds.ground_truth(a, tgt, kind)
+        gt = ds.ground_truth(a, tgt, kind, rows)
         for stage in ("raw", "zoomout"):
             if m.get(stage) is None:
                 continue
@@ -301,7 +306,7 @@ def _timing(maps):
     return t
 
 
-def run_baselines(ds, geo_of, pairs, pyfm_pairs, cfg, cache_root):
+def run_baselines(ds, geo_of, pairs, pyfm_pairs, cfg, cache_root, rows=None):
     from tqdm import tqdm
 
     from dfmjax import baselines as bl
@@ -343,7 +348,7 @@ def run_baselines(ds, geo_of, pairs, pyfm_pairs, cfg, cache_root):
         elif method == "pyfm_self":
             maps = bl.pyfm_maps(ds.mesh_path(a), None, kinds=("self_symmetry",), cfg=cfg, meshes=pyfm_meshes)
         t_score = time.perf_counter()
-        errs, means = _score(ds, geo_of, maps, a, b if b is not None else a)
+        errs, means = _score(ds, geo_of, maps, a, b if b is not None else a, rows)
         timing = dict(_timing(maps), score_s=time.perf_counter() - t_score)  # geodesics: not part of total_s
         cache.put(method, item, errs, {"source": a, "target": b, "errors": means, "timing": timing})
     return cache, prep_times, [(m, _item(*ab)) for m, ab in work]
@@ -464,10 +469,17 @@ def markdown(result):
         "Paper rows: the number of a method refined by something other than ZoomOut (BCICP, MapTree) sits in "
         "the column of its final map. Self-symmetry: every shape of the pairs (learned) or the source shapes of "
         "the pairs (baselines).",
+        "",
+        f"Landmarks: the learned model is scored on all template landmarks; the baselines on "
+        f"{result.get('baseline_landmarks', 'all')} of them (a fixed random subset, the same on every pair; an unbiased "
+        "estimate of the all-landmark mean that bounds the exact-geodesic cost of their far-off matches).",
     ]
-    sub = result.get("on_pyfm_subset")
-    if sub:
-        lines += ["", f"On the pyFM subset ({result['pairs']['pyfm']} pairs, listed in the JSON), every measured row:", "",
+    for key, label in (("on_baseline_subset", "baselines"), ("on_pyfm_subset", "pyfm")):
+        sub = result.get(key)
+        if not sub:
+            continue
+        lines += ["", f"On the {label} subset ({result['pairs'][label]} pairs, listed in the JSON), every measured "
+                  "row on the same pairs:", "",
                   "| method | direct raw | direct + ZoomOut | symmetric + ZoomOut | self-symmetry + ZoomOut |",
                   "|---|---|---|---|---|"]
         for name, row in sub.items():
@@ -512,7 +524,7 @@ def main(argv):
 
     from dfmjax import cache as dcache
     from dfmjax.baselines import AxiomaticConfig
-    from dfmjax.datasets import ShapeDataset
+    from dfmjax.datasets import ShapeDataset, landmark_subset
     from dfmjax.errors import DfmError
     from dfmjax.geodesic import GeodesicDistances
 
@@ -559,39 +571,46 @@ def main(argv):
         lm = learned["_landmark_errors"]
         curves[LEARNED] = {f"{k}_{s}": v for s, d in lm.items() for k, v in d.items()}
 
+    n_template = len(ds.landmarks(all_pairs[0][0]))
+    b_lm_rows = landmark_subset(n_template, FLAGS.baseline_landmarks)  # the same draw as robustness.py's
+    lm_key = {} if b_lm_rows.all() else {"landmarks": FLAGS.baseline_landmarks}  # all rows: the earlier cache key
     cfg = AxiomaticConfig()
     if FLAGS.w_orient is not None:
         cfg = dataclasses.replace(cfg, w_orient=FLAGS.w_orient)
     cache_root = os.path.join(workdir, "reproduce",
-                              f"baselines_{_key({'cfg': cfg.to_dict(), 'geo': FLAGS.geodesics, 'root': ds.root, 'v': 1})}")
+                              f"baselines_{_key({'cfg': cfg.to_dict(), 'geo': FLAGS.geodesics, 'root': ds.root, 'v': 1, **lm_key})}")
     cache = None
     if b_pairs or p_pairs:
-        cache, prep_times, keys = run_baselines(ds, geo_of, b_pairs, p_pairs, cfg, cache_root)
+        cache, prep_times, keys = run_baselines(ds, geo_of, b_pairs, p_pairs, cfg, cache_root, b_lm_rows)
         b_rows, b_curves = baseline_rows(cache, b_pairs, p_pairs)
         rows.update(b_rows)
         curves.update(b_curves)
         timing.update(timing_summary(cache, prep_times, keys))
 
-    on_pyfm = None
-    if p_pairs and cache is not None:
-        sub_rows, _ = baseline_rows(cache, b_pairs, p_pairs, restrict=set(p_pairs))
-        on_pyfm = {k: {c: v.get(c) for c in COLUMNS} for k, v in sub_rows.items()}
-        if learned is not None:
-            srcs = {a for a, _ in p_pairs}
-            z, r = learned["zoomout"], learned["raw"]
+    def on_subset(plist):
+        """Every measured row restricted to the pairs ``plist`` (and their source shapes for self-symmetry)."""
+        sub_rows, _ = baseline_rows(cache, b_pairs, p_pairs, restrict=set(plist))
+        out = {k: {c: v.get(c) for c in COLUMNS} for k, v in sub_rows.items()}
+        if learned is None:
+            return out
+        srcs, keep = {a for a, _ in plist}, set(plist)
+        z, r = learned["zoomout"], learned["raw"]
 
-            def mean_of(pp, kind, keep):
-                vals = [p[kind] for p in pp if keep(p)]
-                return float(np.mean(vals)) if vals else None
+        def mean_of(records, kind, use):
+            vals = [p[kind] for p in records if use(p)]
+            return float(np.mean(vals)) if vals else None
 
-            sub_set = set(p_pairs)
-            in_sub = lambda p: (p["source"], p["target"]) in sub_set  # noqa: E731
-            on_pyfm = {LEARNED: {
-                "direct_raw": mean_of(r["per_pair"], "direct", in_sub),
-                "direct_zoomout": mean_of(z["per_pair"], "direct", in_sub),
-                "symmetric_zoomout": mean_of(z["per_pair"], "symmetric", in_sub),
-                "self_symmetry_zoomout": mean_of(z["per_shape"], "self_symmetry", lambda p: p["shape"] in srcs),
-            }, **on_pyfm}
+        in_sub = lambda p: (p["source"], p["target"]) in keep  # noqa: E731
+        return {LEARNED: {
+            "direct_raw": mean_of(r["per_pair"], "direct", in_sub),
+            "direct_zoomout": mean_of(z["per_pair"], "direct", in_sub),
+            "symmetric_zoomout": mean_of(z["per_pair"], "symmetric", in_sub),
+            "self_symmetry_zoomout": mean_of(z["per_shape"], "self_symmetry", lambda p: p["shape"] in srcs),
+        }, **out}
+
+    on_pyfm = on_subset(p_pairs) if p_pairs and cache is not None else None
+    on_baseline = (on_subset(b_pairs) if b_pairs and cache is not None and learned is not None
+                   and len(b_pairs) < len(pairs) else None)
 
     for name, row in PAPER_ROWS.items():
         rows[name] = {**{c: row.get(c) for c in COLUMNS}, "source": "paper", "n_pairs": 380, "note": row["note"]}
@@ -625,6 +644,8 @@ def main(argv):
         "targets": TARGETS,
         "target_met": target_met,
         "on_pyfm_subset": on_pyfm,
+        "on_baseline_subset": on_baseline,
+        "baseline_landmarks": int(b_lm_rows.sum()),
         "pyfm_note": pyfm_note,
         "timing": timing,
         "baseline_config": cfg.to_dict(),

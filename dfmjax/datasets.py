@@ -36,7 +36,7 @@ from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, load_mesh, total_area
 from dfmjax.spectral import Basis, fmap_from_landmarks, laplacian_basis
 
-__all__ = ["ShapeDataset", "GroundTruth", "read_vts", "read_mask", "read_pairs", "MESH_EXTENSIONS"]
+__all__ = ["ShapeDataset", "GroundTruth", "read_vts", "read_mask", "read_pairs", "landmark_subset", "MESH_EXTENSIONS"]
 
 MESH_EXTENSIONS = (".off", ".ply", ".obj")
 
@@ -113,6 +113,21 @@ class GroundTruth:
     src: np.ndarray
     tgt: np.ndarray
     kind: str  # "direct" | "symmetric" | "self_symmetry"
+
+
+def landmark_subset(n_rows: int, n_keep: int, seed: int = 0) -> np.ndarray:
+    """A fixed random subset of template landmark rows, ``(n_rows,) bool`` (for ``ground_truth(rows=...)``).
+
+    ``n_keep`` rows drawn without replacement from ``seed`` (all rows when ``n_keep`` <= 0 or >= ``n_rows``).
+    The mean error over these rows is an unbiased estimate of the all-row mean; scoring the same rows on
+    every pair and method keeps comparisons paired.
+    """
+    keep = np.zeros(int(n_rows), bool)
+    if n_keep <= 0 or n_keep >= n_rows:
+        keep[:] = True
+    else:
+        keep[np.random.default_rng([int(seed), 1234]).choice(int(n_rows), int(n_keep), replace=False)] = True
+    return keep
 
 
 def _find_mesh_dir(root: str) -> str:

@@ -13,7 +13,12 @@ cached on disk by mesh content:
    beyond the cutoff, and kept, so that later pairs with the same target reuse
    them (ground-truth landmarks repeat across pairs).
 
-Both are MMP-exact, so every reported error is exact (``mode="exact"``). A
+Both are MMP-exact, so every reported error is exact (``mode="exact"``).
+``cutoff=0`` skips the local matrix: each query's source vertex gets a
+*truncated* exact row (propagation stopped at ``row_radius``, ~10 ms instead of
+~65-100 ms), and only queries beyond it fall back to the full row. That is the
+cheap setting when a few hundred ground-truth vertices per shape are scored
+(a landmark subset on many perturbed shapes). A
 cheaper ``mode="dijkstra"`` (shortest paths along mesh edges; overestimates
 by ~5% on FAUST_r) exists for quick looks and is labelled so in every output.
 """
@@ -40,10 +45,15 @@ def _gdist_inputs(mesh: Mesh):
 
 
 def _full_row(args) -> np.ndarray:
-    v, f, s = args
+    v, f, s = args[:3]
     import gdist
 
-    return gdist.compute_gdist(v, f, np.array([s], np.int32)).astype(np.float32)
+    if len(args) == 3:
+        return gdist.compute_gdist(v, f, np.array([s], np.int32)).astype(np.float32)
+    # truncated propagation: vertices beyond the radius come back as a huge sentinel -> inf
+    r = gdist.compute_gdist(v, f, np.array([s], np.int32), max_distance=float(args[3]))
+    r[r > args[3] * (1 + 1e-6)] = np.inf
+    return r.astype(np.float32)
 
 
 class GeodesicDistances:
@@ -52,18 +62,25 @@ class GeodesicDistances:
     Args:
       mesh: the (target) mesh.
       mode: ``"exact"`` (MMP) or ``"dijkstra"`` (mesh-edge shortest paths, approximate).
-      cutoff: radius of the precomputed local matrix, as a fraction of sqrt(total area).
+      cutoff: radius of the precomputed local matrix, as a fraction of sqrt(total area);
+        0: no local matrix; every query is answered from a truncated row of its ``src`` vertex
+        (radius ``row_radius``), or from its full row when the query lies beyond.
+      row_radius: with ``cutoff=0``, the truncation radius (fraction of sqrt(total area)).
       use_cache: read/write the on-disk cache.
       workers: processes for computing full rows.
     """
 
-    def __init__(self, mesh: Mesh, mode: str = "exact", cutoff: float = 0.2, use_cache: bool = True, workers: int = 1):
+    def __init__(self, mesh: Mesh, mode: str = "exact", cutoff: float = 0.2, use_cache: bool = True, workers: int = 1,
+                 row_radius: float = 0.15):
         if mode not in MODES:
             raise ValueError(f"unknown geodesic mode {mode!r}: expected one of {MODES}")
         self.mesh = mesh
         self.mode = mode
+        if not cutoff >= 0:
+            raise ValueError(f"geodesic cutoff must be >= 0, got {cutoff!r}")
         self.sqrt_area = float(np.sqrt(total_area(mesh)))
         self.cutoff = float(cutoff) * self.sqrt_area
+        self.row_radius = float(row_radius) * self.sqrt_area
         self.use_cache = use_cache
         self.workers = workers
         self._key = content_key(mesh.vertices, mesh.faces, mode=mode, cutoff=float(cutoff), v=1)
@@ -71,6 +88,7 @@ class GeodesicDistances:
         self._local: Optional[sp.csr_matrix] = None
         self._rows: Dict[int, np.ndarray] = {}
         self._rows_loaded = False
+        self._trows: Dict[int, np.ndarray] = {}  # truncated rows (cutoff=0), radius self.row_radius
 
     # ---- cached pieces ----------------------------------------------------------------
     def _local_matrix(self) -> sp.csr_matrix:
@@ -122,31 +140,44 @@ class GeodesicDistances:
                         self._rows[int(s)] = r
             except Exception:
                 continue  # a foreign/corrupt file: its rows are recomputed
+        for p in sorted(glob.glob(os.path.join(self._dir, "trows-*.npz"))):
+            try:
+                with np.load(p) as z:
+                    if not np.isclose(float(z["radius"]), self.row_radius):
+                        continue
+                    for s, r in zip(z["sources"], z["rows"]):
+                        self._trows[int(s)] = r
+            except Exception:
+                continue
 
-    def _ensure_rows(self, sources: np.ndarray) -> None:
+    def _ensure_rows(self, sources: np.ndarray, truncated: bool = False) -> None:
         self._load_rows()
-        missing = np.array(sorted({int(s) for s in sources} - self._rows.keys()), dtype=np.int64)
+        store = self._trows if truncated else self._rows
+        have = set(store) | (set(self._rows) if truncated else set())  # a full row answers truncated queries too
+        missing = np.array(sorted({int(s) for s in sources} - have), dtype=np.int64)
         if len(missing) == 0:
             return
         v, f = _gdist_inputs(self.mesh)
         if self.mode == "exact":
             from dfmjax.parallel import map_with_progress
 
-            rows = map_with_progress(
-                _full_row, [(v, f, int(s)) for s in missing], desc=f"geodesics {self.mesh.name}",
-                progress=len(missing) > 500, workers=self.workers,
+            extra = (self.row_radius,) if truncated else ()
+            rows = map_with_progress(  # truncated rows (~10 ms each) do not pay for a process pool
+                _full_row, [(v, f, int(s)) + extra for s in missing], desc=f"geodesics {self.mesh.name}",
+                progress=len(missing) > 500, workers=1 if truncated else self.workers,
             )
             rows = np.stack(rows)
         else:
             from scipy.sparse.csgraph import dijkstra
 
-            rows = dijkstra(self._edge_graph(v, f), indices=missing).astype(np.float32)
+            rows = dijkstra(self._edge_graph(v, f), indices=missing,
+                            limit=self.row_radius if truncated else np.inf).astype(np.float32)
         for s, r in zip(missing, rows):
-            self._rows[int(s)] = r
+            store[int(s)] = r
         if self.use_cache:
-            atomic_save_npz(
-                os.path.join(self._dir, f"rows-{content_key(missing)[:16]}.npz"), sources=missing, rows=rows
-            )
+            name = f"{'trows' if truncated else 'rows'}-{content_key(missing)[:16]}.npz"
+            extra = {"radius": np.float64(self.row_radius)} if truncated else {}
+            atomic_save_npz(os.path.join(self._dir, name), sources=missing, rows=rows, **extra)
 
     # ---- queries ------------------------------------------------------------------------
     def pairwise(self, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -158,9 +189,16 @@ class GeodesicDistances:
         n = self.mesh.n_vertices
         if len(src) and (src.min() < 0 or dst.min() < 0 or src.max() >= n or dst.max() >= n):
             raise ValueError(f"vertex index out of range for {self.mesh.name} ({n} vertices)")
-        S = self._local_matrix()
-        out = np.asarray(S[src, dst], dtype=np.float64).ravel()
         same = src == dst
+        if self.cutoff > 0:
+            out = np.asarray(self._local_matrix()[src, dst], dtype=np.float64).ravel()
+        else:
+            out = np.zeros(len(src), np.float64)
+            q = np.flatnonzero(~same)
+            self._ensure_rows(src[q], truncated=True)
+            out[q] = [(self._rows.get(int(s_)) if int(s_) in self._rows else self._trows[int(s_)])[d]
+                      for s_, d in zip(src[q], dst[q])]
+            out[~np.isfinite(out)] = 0.0  # beyond the truncation radius: the full row below
         out[same] = 0.0
         todo = np.flatnonzero((out == 0) & ~same)
         if len(todo):

@@ -23,8 +23,9 @@ r"""The robustness experiment (the paper's Section 3.6): TOSCA horses and pertur
    direct and the symmetric point maps, raw and ZoomOut-refined, scored with
    exact geodesics on the target on the landmark rows real on both shapes
    (dfmjax.perturb_dataset.masked_ground_truth), among --max_landmarks
-   template rows (a fixed random subset, 1000 of TOSCA's 5000 by default: the
-   exact geodesic rows a bad map needs cost ~0.1 s each here). Each pair's result is appended
+   template rows (a fixed random subset, 300 of TOSCA's 5000 by default: an
+   exact geodesic row costs ~0.07 s here, and every target shape needs its own;
+   --geodesic_cutoff 0 computes exactly those rows and no local matrix). Each pair's result is appended
    to <workdir>/eval/<tag>.jsonl (tag: checkpoint step, settings and a hash of
    the scoring code), so an interrupted evaluation resumes where it stopped.
 5. Outputs: --out_json (all figures, per kind and per kind x level, wall times,
@@ -74,12 +75,15 @@ flags.DEFINE_bool("same_base_pairs", False, "Also match a source to perturbed co
 flags.DEFINE_integer("max_sources", 0, "Use only the first N clean test horses as sources (0: all).")
 flags.DEFINE_integer("k_refine", 100, "ZoomOut's final basis size (0: raw maps only).")
 flags.DEFINE_integer("zoomout_step", 1, "ZoomOut's basis increment.")
-flags.DEFINE_integer("max_landmarks", 1000,
+flags.DEFINE_integer("max_landmarks", 300,
                      "Score a fixed random subset of this many template landmark rows (the same rows on every "
                      "shape and pair; an unbiased estimate of the all-row mean that bounds the exact-geodesic "
                      "cost of bad maps); 0: all rows (TOSCA: 5000).")
 flags.DEFINE_enum("geodesics", "exact", ["exact", "dijkstra"], "exact (MMP) or dijkstra (APPROXIMATE, labelled).")
-flags.DEFINE_integer("workers", 1, "Processes for exact geodesic rows.")
+flags.DEFINE_float("geodesic_cutoff", 0.0,
+                   "Radius (x sqrt(area)) of the per-shape local exact-geodesic matrix; 0: none, every scored "
+                   "landmark gets its full exact row (cheaper for a few hundred rows on many target shapes).")
+flags.DEFINE_integer("workers", 2, "Processes for exact geodesic rows.")
 flags.DEFINE_integer("fig_level", 3, "Perturbation level shown in the figure.")
 flags.DEFINE_string("out_json", "benchmarks/results/robustness.json", "Results JSON.")
 flags.DEFINE_string("out_md", "benchmarks/results/robustness.md", "Results table (Markdown).")
@@ -239,18 +243,6 @@ def _code_key():
     return h.hexdigest()[:16]
 
 
-def _score_rows(n_rows):
-    """``(L,) bool``: the template rows scored (--max_landmarks of them, drawn once from --seed)."""
-    import numpy as np
-
-    rows = np.zeros(n_rows, bool)
-    if FLAGS.max_landmarks <= 0 or FLAGS.max_landmarks >= n_rows:
-        rows[:] = True
-    else:
-        rows[np.random.default_rng([FLAGS.seed, 1234]).choice(n_rows, FLAGS.max_landmarks, replace=False)] = True
-    return rows
-
-
 def _evaluate(matcher, ds, pairs, cache_path, keep=(), rows=None):
     """Score every (source, target) pair not yet in ``cache_path``; returns all records (in ``pairs`` order)."""
     from tqdm import tqdm
@@ -277,7 +269,8 @@ def _evaluate(matcher, ds, pairs, cache_path, keep=(), rows=None):
     with open(cache_path, "a") as out:
         for t, items in by_target.items():
             t_target = time.time()  # the target's preparation counts in its first pair's time_s
-            geo = GeodesicDistances(ds.mesh(t), mode=FLAGS.geodesics, workers=FLAGS.workers)
+            geo = GeodesicDistances(ds.mesh(t), mode=FLAGS.geodesics, cutoff=FLAGS.geodesic_cutoff,
+                                    workers=FLAGS.workers)
             pt, dt = prep(t)
             for i, (s, group) in enumerate(items):
                 t0 = t_target if i == 0 else time.time()
@@ -327,6 +320,10 @@ def _aggregate(recs, stages, kinds, levels):
     pert = [r for r in recs if r["group"] == "perturbed"]
     res = {"clean": _summary(clean, stages), "perturbed": _summary(pert, stages), "per_kind": {},
            "per_kind_level": {}}
+    res["per_target_horse"] = {
+        b: {"clean": _summary([r for r in clean if r["base"] == b], stages),
+            "perturbed": _summary([r for r in pert if r["base"] == b], stages)}
+        for b in sorted({r["base"] for r in recs})}
     for k in kinds:
         rk = [r for r in pert if r["kind"] == k]
         res["per_kind"][k] = _summary(rk, stages)
@@ -368,6 +365,13 @@ def _markdown(res, meta):
         lines.append(f"| {k} | {r['n_pairs']} | {_fmt(r['raw']['direct'])} | {_fmt(z['direct'])} | "
                      f"{_fmt(r['raw']['symmetric'])} | {_fmt(z['symmetric'])} |")
     best = "zoomout" if "zoomout" in st else "raw"
+    lines += ["", f"## Per target horse ({best}, direct / symmetric; a target's pose matters more than its "
+              "perturbation)", "", "| target horse | clean pairs | clean | perturbed pairs | perturbed |",
+              "|---|---|---|---|---|"]
+    for b, r in res.get("per_target_horse", {}).items():
+        c, p = r["clean"], r["perturbed"]
+        cell = lambda x: "–" if not x["n_pairs"] else f"{_fmt(x[best]['direct'])} / {_fmt(x[best]['symmetric'])}"  # noqa: E731
+        lines.append(f"| {b} | {c['n_pairs']} | {cell(c)} | {p['n_pairs']} | {cell(p)} |")
     levels = meta["levels"]
     lines += ["", f"## Per kind and level ({best}, direct / symmetric)", "",
               "| kind | " + " | ".join(f"level {lv}" for lv in levels) + " |",
@@ -474,7 +478,7 @@ def main(argv):
 
     from dfmjax import cache
     from dfmjax.cache import atomic_write_text, content_key
-    from dfmjax.datasets import ShapeDataset
+    from dfmjax.datasets import ShapeDataset, landmark_subset
     from dfmjax.errors import DfmError
     from dfmjax.inference import Matcher
     from dfmjax.perturb_dataset import parse_name, perturbed_name, read_manifest, write_perturbed_dataset
@@ -522,7 +526,7 @@ def main(argv):
     tag = content_key(np.zeros(0), step=int(step), train=cfg.identity(), k_refine=FLAGS.k_refine,
                       zoomout_step=FLAGS.zoomout_step, geodesics=FLAGS.geodesics, data=manifest["params"],
                       max_landmarks=FLAGS.max_landmarks, code=_code_key())[:16]
-    rows = _score_rows(len(ds.landmarks(sources[0])))
+    rows = landmark_subset(len(ds.landmarks(sources[0])), FLAGS.max_landmarks, FLAGS.seed)
     cache_path = os.path.join(workdir, "eval", f"{tag}.jsonl")
     print(f"[eval] {len(pairs)} pairs from {len(sources)} source(s); per-pair cache {cache_path}", flush=True)
     recs = _evaluate(matcher, ds, pairs, cache_path, keep=set(sources), rows=rows)

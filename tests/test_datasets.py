@@ -122,3 +122,46 @@ def test_bad_ground_truth_files(tmp_path):
         ds.mesh("zzz")
     with pytest.raises(DfmError, match="split"):
         ds.split("train")
+
+
+@pytest.mark.parametrize("cutoff", [0.0, 0.1])
+def test_geodesics_exact_with_and_without_local_matrix(tmp_path, monkeypatch, cutoff):
+    """cutoff=0: truncated rows, full rows beyond them; both settings equal gdist's exact distances."""
+    import gdist
+    import trimesh
+
+    from dfmjax.mesh import Mesh
+
+    monkeypatch.setenv("DFMJAX_CACHE", str(tmp_path))
+    s = trimesh.creation.icosphere(subdivisions=2)
+    v = np.asarray(s.vertices) * np.array([1.0, 0.7, 1.3])
+    mesh = Mesh(v, np.asarray(s.faces), "blob")
+    rng = np.random.default_rng(1)
+    src = rng.integers(0, mesh.n_vertices, 60)
+    dst = rng.integers(0, mesh.n_vertices, 60)
+    src[:5] = dst[:5]
+    geo = GeodesicDistances(mesh, cutoff=cutoff, row_radius=0.1)
+    ours = geo.pairwise(src, dst)
+    ref = np.array([gdist.compute_gdist(v, s.faces.astype(np.int32), np.array([a], np.int32))[b] for a, b in zip(src, dst)])
+    ref[:5] = 0.0
+    np.testing.assert_allclose(ours, ref, rtol=1e-5, atol=1e-6)
+    assert geo._local is None if cutoff == 0 else geo._local is not None
+    near = ref < 0.1 * geo.sqrt_area
+    assert near[5:].any() and (~near).any()  # both the truncated rows and the full-row fallback are used
+    if cutoff == 0:
+        assert len(geo._trows) > 0 and len(geo._rows) > 0
+        again = GeodesicDistances(mesh, cutoff=0.0, row_radius=0.1)  # from the cache
+        np.testing.assert_array_equal(again.pairwise(src, dst), ours)
+        assert len(again._trows) == len(geo._trows)
+    with pytest.raises(ValueError, match="cutoff"):
+        GeodesicDistances(mesh, cutoff=-1.0)
+
+
+def test_landmark_subset():
+    from dfmjax.datasets import landmark_subset
+
+    a = landmark_subset(5000, 300, seed=0)
+    assert a.dtype == bool and a.shape == (5000,) and a.sum() == 300
+    assert np.array_equal(a, landmark_subset(5000, 300, seed=0))
+    assert not np.array_equal(a, landmark_subset(5000, 300, seed=1))
+    assert landmark_subset(50, 0).all() and landmark_subset(50, 80).all()
