@@ -25,7 +25,10 @@ r"""Reproduce the paper's Tables 1-3 on FAUST_r, with baselines measured on the 
    cumulative-curve figures ``reproduce_faust_{direct,symmetric,self_symmetry}.png``.
 
 Subsets (``--max_pairs``, ``--baseline_pairs``, ``--pyfm_pairs``) are evenly spaced
-over the ordered pair list, so they cover every shape; the JSON lists them.
+over the ordered pair list, so they cover every shape; the axiomatic rows run on
+their own subset plus the pyFM pairs (so the pyFM table compares every method on
+the same pairs); the JSON lists them. Baseline rows are scored on
+``--baseline_landmarks`` of the 5000 template landmarks (a fixed random subset).
 Self-symmetry rows use every shape of a method's pairs (the learned model, as
 ``evaluate`` does) or the source shapes of its pairs (baselines: 20 shapes for
 the full 380 pairs).
@@ -54,7 +57,8 @@ flags.DEFINE_string("config", os.path.join("experiments", "configs", "faust_cpu.
 flags.DEFINE_bool("full", False, "The paper's full configuration (experiments/configs/faust_paper.py; for a GPU).")
 flags.DEFINE_string("data_root", os.path.join("..", "shared", "data", "FAUST_r"), "FAUST_r root (off + corres/*.vts).")
 flags.DEFINE_integer("max_pairs", 0, "Evaluate this many of the 380 ordered test pairs (evenly spaced; 0: all).")
-flags.DEFINE_integer("baseline_pairs", -1, "How many of those pairs the axiomatic rows use (-1: all, 0: none).")
+flags.DEFINE_integer("baseline_pairs", -1, "How many of those pairs the axiomatic rows use (-1: all, 0: none; "
+                     "the pyFM pairs are added to them).")
 flags.DEFINE_integer("baseline_landmarks", 1000,
                      "Score the baseline rows on a fixed random subset of this many of the 5000 template "
                      "landmarks, the same on every pair and method (0: all). Their poor maps need a full exact "
@@ -370,6 +374,8 @@ def baseline_rows(cache, pairs, pyfm_pairs, restrict=None):
     rows, curves = {}, {}
     for name, (methods, plist, self_method) in specs.items():
         if restrict is not None:
+            if not restrict <= set(plist):
+                continue  # a method that did not run on every pair of the subset has no row there
             plist = [p for p in plist if p in restrict]
         if not plist:
             continue
@@ -424,6 +430,13 @@ def _fmt(v):
     return "–" if v is None else f"{v:.2f}" if v < 10 else f"{v:.1f}"
 
 
+def _train_s(training):
+    """Training wall time: this invocation's, or the reused run's as its history logged it."""
+    if training.get("reused"):
+        return float(training.get("history_span_s") or 0.0)
+    return float(training.get("train_wall_s", 0.0))
+
+
 def markdown(result):
     rows = result["rows"]
     lines = [
@@ -432,10 +445,14 @@ def markdown(result):
         f"Command: `{result['command']}`  ",
         f"Run: {result['started']} - {result['finished']}, wall time {result['wall_s'] / 60:.1f} min "
         f"(all parts, cached ones included, as they ran: {result.get('compute_s_total', 0) / 60:.1f} min; "
-        f"training {result['training'].get('train_wall_s', 0) / 60:.1f} min"
-        f"{', reused' if result['training'].get('reused') else ''}), "
+        f"training {_train_s(result['training']) / 60:.1f} min"
+        f"{' when it ran (reused; first to last step in history.jsonl)' if result['training'].get('reused') else ''}), "
         f"machine: {result['machine']['platform']}, {result['machine']['cpu_count']} CPUs, "
         f"jax {result['machine']['jax_version']} on {result['machine']['jax_backend']}.",
+        "",
+        f"CPU budget of the issue (90 min on this 2-core machine, CPU config, all parts): "
+        f"{'met' if result.get('compute_s_total', 0) <= 90 * 60 else 'NOT met'} "
+        f"({result.get('compute_s_total', 0) / 60:.0f} min as the parts ran; the machine was shared while they ran).",
         "",
         "| method | source | pairs | direct raw | direct + ZoomOut | symmetric + ZoomOut | self-symmetry + ZoomOut | target met? |",
         "|---|---|---|---|---|---|---|---|",
@@ -538,8 +555,11 @@ def main(argv):
     ds = ShapeDataset(FLAGS.data_root)
     all_pairs = ds.pairs("test")
     pairs = subset(all_pairs, FLAGS.max_pairs if FLAGS.max_pairs > 0 else -1)
-    b_pairs = subset(pairs, FLAGS.baseline_pairs)
     p_pairs = subset(pairs, FLAGS.pyfm_pairs)
+    b_pairs = subset(pairs, FLAGS.baseline_pairs)
+    if b_pairs and p_pairs:  # the axiomatic rows also cover the pyFM pairs, so that table compares like with like
+        keep = set(b_pairs) | set(p_pairs)
+        b_pairs = [p for p in pairs if p in keep]
     pyfm_note = None
     if p_pairs:
         try:
@@ -656,7 +676,7 @@ def main(argv):
     result["wall_s"] = time.time() - t_start
     # A resumed run's wall time covers only this invocation: add up what every part cost when it ran.
     result["compute_s_total"] = float(
-        training.get("train_wall_s", 0.0) + timing.get("learned_eval_s", 0.0)
+        _train_s(training) + timing.get("learned_eval_s", 0.0)
         + sum(v["total_s"] + v.get("score_total_s", 0.0) for v in timing.values() if isinstance(v, dict) and "total_s" in v))
     json_path = os.path.join(FLAGS.out_dir, f"{FLAGS.out_name}.json")
     _atomic_json(json_path, result)
