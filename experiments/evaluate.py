@@ -48,6 +48,7 @@ flags.DEFINE_bool("data_parallel", None, "Match pairs on all local devices (defa
 flags.DEFINE_string("coordinator_address", None, "host:port of process 0, for a multi-process run (jax.distributed).")
 flags.DEFINE_integer("num_processes", None, "Number of processes of a multi-process run.")
 flags.DEFINE_integer("process_id", None, "This process's rank, 0..num_processes-1.")
+flags.DEFINE_bool("progress", True, "Progress bars (--noprogress for logs).")
 
 
 def preflight(ds, pairs):
@@ -99,7 +100,7 @@ def main(argv):
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
     res = evaluate(matcher, ds, pairs, geodesics=FLAGS.geodesics, refine=FLAGS.k_refine > 0,
                    save_maps=FLAGS.save_maps, workers=FLAGS.workers, devices=jax.local_devices() if dp else None,
-                   shard_processes=distributed.is_multiprocess(), progress=distributed.is_primary())
+                   shard_processes=distributed.is_multiprocess(), progress=FLAGS.progress and distributed.is_primary())
     if not distributed.is_primary():
         return
     res["checkpoint"] = os.path.abspath(FLAGS.checkpoint)
