@@ -81,7 +81,6 @@ def main(argv):
     distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)  # before any JAX use
     import jax
 
-    from dfmjax import cache
     from dfmjax.datasets import ShapeDataset
     from dfmjax.errors import DfmError
     from dfmjax.evaluation import evaluate

@@ -184,13 +184,6 @@ def _train(cfg, workdir, ds):
     return params, step, rows, time.time() - t0
 
 
-def _history_wall(workdir):
-    """Training wall time recorded in history.jsonl (first to last logged step), or None."""
-    from dfmjax.train import history_span_s
-
-    return history_span_s(workdir)
-
-
 # ---------------------------------------------------------------------------------------- evaluation
 
 
@@ -482,6 +475,7 @@ def main(argv):
     from dfmjax.errors import DfmError
     from dfmjax.inference import Matcher
     from dfmjax.perturb_dataset import parse_name, perturbed_name, read_manifest, write_perturbed_dataset
+    from dfmjax.train import history_span_s
 
     cli.start(argv, FLAGS.cache_dir)
     horses, train_horses, kinds, levels, train_levels = _check_flags()
@@ -563,7 +557,7 @@ def main(argv):
         n_rejected=len(manifest["rejected"]), rejected=manifest["rejected"],
         distortion={n: s["distortion"] for n, s in shapes.items() if s["kind"]},
         kept_landmarks={n: [s["kept_vts"], s["kept_sym"]] for n, s in shapes.items() if s["kind"]},
-        wall_time_s=wall, train_history_wall_s=_history_wall(train_dir),
+        wall_time_s=wall, train_history_wall_s=history_span_s(train_dir),
         eval_pair_seconds_total=float(sum(r.get("time_s", 0.0) for r in recs)), figure=fig_path,
     )
     out = dict(paper=PAPER, results=res, meta=meta, per_pair=recs)

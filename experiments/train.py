@@ -77,7 +77,6 @@ def main(argv):
     from dfmjax import distributed
 
     distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)  # before any JAX use
-    from dfmjax import cache
     from dfmjax.datasets import ShapeDataset
     from dfmjax.errors import DfmError
     from dfmjax.evaluation import make_validation_fn
