@@ -247,7 +247,8 @@ def load_mesh(path: str, validate: bool = True, name: Optional[str] = None) -> M
       name: record name (defaults to the file stem).
 
     Returns:
-      A :class:`Mesh` whose vertex order is the file's.
+      A :class:`Mesh` whose vertex order is the file's; its faces are wound consistently and
+      outward (:mod:`dfmjax.orientation`; a warning says when any were flipped).
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
@@ -262,7 +263,9 @@ def load_mesh(path: str, validate: bool = True, name: Optional[str] = None) -> M
         raise MeshError(f"{path}: cannot be read as a triangle mesh (no vertices or faces found)")
     stem = os.path.splitext(os.path.basename(path))[0]
     mesh = Mesh(vertices, faces, name or stem)
-    return validate_mesh(mesh, path) if validate else mesh
+    from dfmjax.orientation import orient_mesh  # consistent, outward winding; warns when it flips faces
+
+    return orient_mesh(validate_mesh(mesh, path) if validate else mesh, path)
 
 
 def save_off(path: str, mesh: Mesh) -> None:
