@@ -49,3 +49,18 @@ def _isolated_cache(tmp_path_factory):
     if not os.environ.get("DFMJAX_CACHE"):
         cache.set_cache_dir(str(tmp_path_factory.mktemp("dfmjax-cache")))
     yield
+
+
+@pytest.fixture
+def fresh_cache(tmp_path):
+    """An empty cache directory for one test (for tests that count cache entries),
+    restoring the run's cache directory afterwards, whatever it was."""
+    from dfmjax import cache
+
+    previous = cache.cache_dir()
+    path = tmp_path / "fresh-cache"
+    cache.set_cache_dir(str(path))
+    try:
+        yield str(path)
+    finally:
+        cache.set_cache_dir(previous)

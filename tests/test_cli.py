@@ -26,11 +26,33 @@ def _assert_one_clear_line(rc, err, *words):
         assert w in msg, msg
 
 
+def _tiny_dataset(root):
+    """A valid two-shape dataset in the layout (icospheres, every vertex a landmark), so that
+    a command gets past the data root and reaches what a test is about."""
+    import numpy as np
+    import trimesh
+
+    from dfmjax.mesh import Mesh, save_off
+
+    shapes = root / "shapes"
+    (shapes / "corres").mkdir(parents=True)
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    for i, name in enumerate(("a", "b")):
+        save_off(str(shapes / f"{name}.off"), Mesh(ico.vertices * (1 + 0.1 * i), ico.faces, name))
+        idx = np.arange(1, len(ico.vertices) + 1)
+        (shapes / "corres" / f"{name}.vts").write_text("\n".join(map(str, idx)) + "\n")
+        (shapes / "corres" / f"{name}.sym.vts").write_text("\n".join(map(str, idx)) + "\n")
+    (root / "train.txt").write_text("a\n")
+    (root / "test.txt").write_text("a\nb\n")
+    return root
+
+
 def test_evaluate_missing_checkpoint(tmp_path):
+    data = _tiny_dataset(tmp_path / "data")
     out = tmp_path / "out.json"
-    rc, _, err = _run("evaluate.py", "--checkpoint", str(tmp_path / "nope"), "--data_root", str(tmp_path),
+    rc, _, err = _run("evaluate.py", "--checkpoint", str(tmp_path / "nope"), "--data_root", str(data),
                       "--out", str(out))
-    _assert_one_clear_line(rc, err, "error:")
+    _assert_one_clear_line(rc, err, "error:", "nope")  # the checkpoint's problem, not the data root's
     assert not out.exists()
 
 

@@ -7,7 +7,17 @@ from dfmjax.datasets import ShapeDataset, read_vts
 from dfmjax.errors import DfmError
 from dfmjax.geodesic import GeodesicDistances
 from dfmjax.metrics import cumulative_curve, landmark_errors, map_error
-from dfmjax.pointmaps_np import p2p_from_fmap_np
+
+
+def p2p_from_fmap_np(C_ab: np.ndarray, evecs_a: np.ndarray, evecs_b: np.ndarray) -> np.ndarray:
+    """Reference numpy point map, independent of :mod:`dfmjax.pointmaps`: ``p2p_ba`` ``(n_b,)``,
+    the nearest row of ``evecs_a C_abᵀ`` (KD-tree) for each row of ``evecs_b``."""
+    from scipy.spatial import cKDTree
+
+    k_b, k_a = C_ab.shape
+    emb_a = np.asarray(evecs_a)[:, :k_a] @ C_ab.T
+    return cKDTree(emb_a).query(np.asarray(evecs_b)[:, :k_b])[1]
+
 
 A, B = "tr_reg_080", "tr_reg_085"
 
@@ -59,7 +69,12 @@ def test_gt_fmap_orthogonality_and_recovered_map(faust, geo_b, kind):
     p2p_ab = p2p_from_fmap_np(faust.gt_fmap(B, A, kind, 30), faust.basis(B, 30).evecs, faust.basis(A, 30).evecs)
     err = map_error(p2p_ab, faust.ground_truth(A, B, kind), geo_b)
     print(f"{kind}: error of the spectral NN map from C_gt (k=30) = {err:.2f}")
-    assert err < 8.0
+    # The learned maps are k = 30 functional maps trained towards C_gt, so C_gt's own map
+    # must beat what a learned k = 30 map is reported to reach on FAUST_r before ZoomOut:
+    # direct 3.1 (the paper's Table 1, raw), symmetric 3.72 (the committed checkpoint's raw
+    # maps on the 380 test pairs, benchmarks/results/faust_cpu_test380_raw.json; the paper
+    # gives no raw symmetric figure). Measured on this pair: 1.77 / 2.70.
+    assert err < {"direct": 3.1, "symmetric": 3.72}[kind]
 
 
 @pytest.mark.realdata

@@ -199,13 +199,12 @@ def test_calibrate_is_the_quantile_of_counts():
     assert [s["g0"], s["g1"]] == list(cfg.pool_limits)
 
 
-def test_preprocess_is_cached_and_keyed_by_content():
-    from dfmjax import cache
-
+def test_preprocess_is_cached_and_keyed_by_content(fresh_cache):
     mesh = _ellipsoid(name="cache_me")
     a = K.preprocess(mesh, None, TINY)
-    d = os.path.join(cache.cache_dir(), "kpconv_pyramid")
+    d = os.path.join(fresh_cache, "kpconv_pyramid")
     n_files = len(os.listdir(d))
+    assert n_files >= 1  # the first call wrote its entry
     b = K.preprocess(mesh, None, TINY)
     assert len(os.listdir(d)) == n_files
     for k in a:

@@ -297,16 +297,14 @@ def test_faust_shape_ground_truth(faust_root):
             assert P.euler_characteristic(r.mesh) == 0
 
 
-def test_cached_round_trip(runs):
-    from dfmjax import cache
-
+def test_cached_round_trip(runs, fresh_cache):
     mesh, lms, res = runs["holes"]
     a = P.perturb_cached(mesh, lms, "holes", 2, 0)
     b = P.perturb_cached(mesh, lms, "holes", 2, 0)  # read back from the cache
     assert _same(a, res[1]) and _same(b, res[1])
     assert np.array_equal(b.p2p_to_input, res[1].p2p_to_input)
     assert np.array_equal(b.params["centres"], res[1].params["centres"]) and b.kind == "holes" and b.level == 2
-    folder = os.path.join(cache.cache_dir(), "perturb")
+    folder = os.path.join(fresh_cache, "perturb")
     assert len(os.listdir(folder)) == 1
     P.perturb_cached(mesh, lms, "holes", 2, 1)  # another seed, another entry
     assert len(os.listdir(folder)) == 2

@@ -29,20 +29,30 @@ def test_laplacian_properties():
     assert lumped_mass(m.vertices, m.faces).sum() == pytest.approx(4 * np.pi, rel=0.01)
 
 
-def test_basis_cache_roundtrip(tmp_path):
-    cache.set_cache_dir(str(tmp_path))
-    try:
-        m = _sphere()
-        b1 = laplacian_basis(m, 6)
-        files = list((tmp_path / "basis").glob("*.npz"))
-        assert len(files) == 1
-        b2 = laplacian_basis(m, 6)
-        np.testing.assert_array_equal(b1.evecs, b2.evecs)
-        # A different mesh content gets its own entry.
-        laplacian_basis(m.replace(vertices=m.vertices * 2), 6)
-        assert len(list((tmp_path / "basis").glob("*.npz"))) == 2
-    finally:
-        cache.set_cache_dir(None)
+def test_basis_cache_roundtrip(fresh_cache):
+    import pathlib
+
+    root = pathlib.Path(fresh_cache)
+    m = _sphere()
+    b1 = laplacian_basis(m, 6)
+    files = list((root / "basis").glob("*.npz"))
+    assert len(files) == 1
+    b2 = laplacian_basis(m, 6)
+    np.testing.assert_array_equal(b1.evecs, b2.evecs)
+    # A different mesh content gets its own entry.
+    laplacian_basis(m.replace(vertices=m.vertices * 2), 6)
+    assert len(list((root / "basis").glob("*.npz"))) == 2
+
+
+def test_the_run_cache_is_still_private_after_the_round_trip():
+    """Runs after the round trip above: later tests still write into the run's own cache
+    (the session's private folder, or $DFMJAX_CACHE), never the user's ~/.cache/dfmjax."""
+    import os
+
+    if os.environ.get("DFMJAX_CACHE"):
+        assert cache.cache_dir() == os.path.abspath(os.path.expanduser(os.environ["DFMJAX_CACHE"]))
+    else:
+        assert cache.cache_dir() != os.path.join(os.path.expanduser("~"), ".cache", "dfmjax")
 
 
 @pytest.mark.realdata

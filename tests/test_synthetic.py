@@ -240,7 +240,8 @@ def test_determinism(template):
 
 
 def test_jax_key_seed(template):
-    jax = pytest.importorskip("jax")
+    import jax
+
     a = synthetic.generate_shape(template, jax.random.PRNGKey(7))[0]
     b = synthetic.generate_shape(template, jax.random.key(7))[0]
     assert np.array_equal(a.vertices, b.vertices)
@@ -336,7 +337,8 @@ def test_default_root_under_cache_dir():
 
 
 def test_family_reads_as_a_dataset(family):
-    datasets = pytest.importorskip("dfmjax.datasets")
+    from dfmjax import datasets
+
     ds = datasets.ShapeDataset(family)
     assert sorted(ds.names) == json.load(open(os.path.join(family, "family.json")))["names"]
     nm = ds.names[0]
