@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from dfmjax.cache import atomic_save_npz, cache_dir, content_key
-from dfmjax.mesh import Mesh, total_area
+from dfmjax.mesh import Mesh, edge_graph, total_area
 
 __all__ = ["GeodesicDistances", "MODES"]
 
@@ -114,16 +114,10 @@ class GeodesicDistances:
         self._local = S
         return S
 
-    def _edge_graph(self, v, f) -> sp.csr_matrix:
-        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).astype(np.int64)
-        w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
-        g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(v), len(v))).tocsr()
-        return g.maximum(g.T)
-
     def _dijkstra_local(self, v, f) -> sp.csr_matrix:
         from scipy.sparse.csgraph import dijkstra
 
-        D = dijkstra(self._edge_graph(v, f), limit=self.cutoff)
+        D = dijkstra(edge_graph(v, f), limit=self.cutoff)
         D[~np.isfinite(D)] = 0
         return sp.csr_matrix(D)
 
@@ -170,7 +164,7 @@ class GeodesicDistances:
         else:
             from scipy.sparse.csgraph import dijkstra
 
-            rows = dijkstra(self._edge_graph(v, f), indices=missing,
+            rows = dijkstra(edge_graph(v, f), indices=missing,
                             limit=self.row_radius if truncated else np.inf).astype(np.float32)
         for s, r in zip(missing, rows):
             store[int(s)] = r

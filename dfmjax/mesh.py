@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import warnings
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,6 +28,11 @@ __all__ = [
     "total_area",
     "normalize_area",
     "vertex_normals",
+    "face_normals",
+    "signed_volume",
+    "unique_edges",
+    "edge_graph",
+    "mean_edge_length",
 ]
 
 
@@ -77,10 +82,26 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
 
 
-def vertex_areas(mesh: Mesh) -> np.ndarray:
-    """Lumped (barycentric) vertex areas, ``(n,) float64``: a third of each adjacent face."""
-    fa = face_areas(mesh.vertices, mesh.faces) / 3.0
-    return np.bincount(mesh.faces.ravel(), weights=np.repeat(fa, 3), minlength=mesh.n_vertices)
+def _arrays(mesh, faces):
+    """``(vertices, faces)`` of a :class:`Mesh`, or of a vertex array and its faces."""
+    if isinstance(mesh, Mesh):
+        return mesh.vertices, mesh.faces
+    if faces is None:
+        raise TypeError("pass a Mesh, or a vertex array and its faces")
+    return np.asarray(mesh, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+
+
+def vertex_areas(mesh, faces: Optional[np.ndarray] = None) -> np.ndarray:
+    """Lumped (barycentric) vertex areas, ``(n,) float64``: a third of each adjacent face.
+
+    The one implementation in the library (the lumped mass matrix of
+    :mod:`dfmjax.spectral`, the area weights of :mod:`dfmjax.perturb` and of
+    :func:`normalize_area` all call it). ``mesh``: a :class:`Mesh`, or an
+    ``(n, 3)`` vertex array with its ``faces``.
+    """
+    v, f = _arrays(mesh, faces)
+    fa = face_areas(v, f) / 3.0
+    return np.bincount(f.ravel(), weights=np.repeat(fa, 3), minlength=len(v))
 
 
 def total_area(mesh: Mesh) -> float:
@@ -88,15 +109,66 @@ def total_area(mesh: Mesh) -> float:
     return float(face_areas(mesh.vertices, mesh.faces).sum())
 
 
-def vertex_normals(mesh: Mesh) -> np.ndarray:
-    """Area-weighted unit vertex normals, ``(n, 3) float64``."""
-    v, f = mesh.vertices, mesh.faces
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
+def face_normals(mesh, faces: Optional[np.ndarray] = None, unit: bool = True) -> np.ndarray:
+    """Face normals ``(m, 3) float64`` from the winding (right-hand rule); unit length, or
+    twice the face area with ``unit=False``."""
+    v, f = _arrays(mesh, faces)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return fn / np.maximum(np.linalg.norm(fn, axis=-1, keepdims=True), 1e-300) if unit else fn
+
+
+def signed_volume(mesh, faces: Optional[np.ndarray] = None) -> float:
+    """Signed enclosed volume (positive for a closed mesh wound outwards)."""
+    v, f = _arrays(mesh, faces)
+    return float(np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6.0)
+
+
+def vertex_normals(mesh, faces: Optional[np.ndarray] = None, outward: bool = False) -> np.ndarray:
+    """Area-weighted unit vertex normals, ``(n, 3) float64`` (the one implementation).
+
+    ``outward=True`` flips them all when the signed volume is negative, so they point
+    outwards on a closed mesh whatever its winding. ``mesh``: a :class:`Mesh`, or an
+    ``(n, 3)`` vertex array with its ``faces``.
+    """
+    v, f = _arrays(mesh, faces)
+    fn = face_normals(v, f, unit=False)  # length = 2 * area
     vn = np.zeros_like(v)
     for j in range(3):
         np.add.at(vn, f[:, j], fn)
     norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    return vn / np.maximum(norm, 1e-30)
+    vn = vn / np.maximum(norm, 1e-30)
+    return -vn if outward and signed_volume(v, f) < 0 else vn
+
+
+def unique_edges(faces: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Unique undirected edges ``(E, 2) int64`` (sorted pairs, sorted rows) and how many
+    faces use each ``(E,) int64`` (2 inside a closed manifold, 1 on a boundary)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    base = int(faces.max()) + 1
+    keys, counts = np.unique(e[:, 0] * base + e[:, 1], return_counts=True)
+    return np.stack([keys // base, keys % base], axis=1), counts
+
+
+def edge_graph(mesh, faces: Optional[np.ndarray] = None, weighted: bool = True) -> sp.csr_matrix:
+    """The symmetric ``(n, n)`` edge graph: entry ``(i, j)`` is the length of edge ``i-j``
+    (1 with ``weighted=False``), each edge once. The one edge graph of the library (Dijkstra
+    distances of :mod:`dfmjax.geodesic`, geodesic balls and adjacency of :mod:`dfmjax.perturb`
+    and :mod:`dfmjax.remesh`)."""
+    v, f = _arrays(mesh, faces)
+    e, _ = unique_edges(f)
+    w = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1) if weighted else np.ones(len(e))
+    g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(len(v), len(v)))
+    return (g + g.T).tocsr()
+
+
+def mean_edge_length(mesh, faces: Optional[np.ndarray] = None) -> float:
+    """Mean length of the unique edges."""
+    v, f = _arrays(mesh, faces)
+    e, _ = unique_edges(f)
+    return float(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).mean())
 
 
 def normalize_area(mesh: Mesh, center: bool = True) -> Mesh:

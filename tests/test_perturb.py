@@ -8,7 +8,7 @@ import pytest
 
 from dfmjax import perturb as P
 from dfmjax.errors import DfmError
-from dfmjax.mesh import Mesh, load_mesh, total_area, validate_mesh
+from dfmjax.mesh import Mesh, load_mesh, mean_edge_length, total_area, validate_mesh
 
 NOISE_ONLY = ("noise", "shot_noise", "local_scale")  # vertex set and connectivity unchanged
 SUBSET = ("holes", "micro_holes", "topology")  # output vertices are a subset of the input's
@@ -167,7 +167,7 @@ def test_outputs_valid_and_ground_truth_carried(kind, runs):
                 assert np.array_equal(kept, np.isin(lm, r.p2p_to_input))
             else:  # sampling: a new vertex set, landmarks moved to the nearest new vertex
                 assert kept.all()
-                edge = P._mean_edge(out.vertices, out.faces)
+                edge = mean_edge_length(out.vertices, out.faces)
                 moved = np.linalg.norm(out.vertices[new] - mesh.vertices[lm], axis=1)
                 assert moved.max() < 1.5 * edge
     if kind in SUBSET:
@@ -185,7 +185,7 @@ def test_noise_is_scale_free(ellipsoid):
         assert b.distortion == pytest.approx(a.distortion, rel=1e-6)
     # Gaussian noise of NOISE_SIGMA[l] mean edge lengths, in the input's units.
     r = P.perturb(scaled, lms, "noise", 5, 0)
-    edge = P._mean_edge(scaled.vertices, scaled.faces)
+    edge = mean_edge_length(scaled.vertices, scaled.faces)
     sigma = np.std(r.mesh.vertices - scaled.vertices)
     assert sigma == pytest.approx(P.NOISE_SIGMA[4] * edge, rel=0.05)
 
