@@ -15,7 +15,8 @@ import hashlib
 import json
 import os
 import tempfile
-from typing import Callable, Dict, Optional
+import threading
+from typing import Callable, Dict, Optional, Sequence
 
 import numpy as np
 
@@ -23,9 +24,11 @@ __all__ = [
     "cache_dir",
     "set_cache_dir",
     "content_key",
+    "file_mode",
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_save_npz",
+    "load_npz",
     "cached_arrays",
 ]
 
@@ -60,12 +63,37 @@ def content_key(*arrays: np.ndarray, **params) -> str:
     return h.hexdigest()[:32]
 
 
+_UMASK_LOCK = threading.Lock()
+
+
+def file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would give a new file: ``0o666`` less the umask.
+
+    (``tempfile.mkstemp`` always creates ``0o600``; atomic writes restore the usual mode.)
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:  # no /proc: read the umask by setting it (and putting it back at once)
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_bytes(path: str, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same directory."""
+    """Write ``data`` to ``path`` through a temporary file in the same directory.
+
+    The file gets the umask's mode (as ``open`` would), not ``mkstemp``'s ``0o600``.
+    """
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=os.path.basename(path))
     try:
+        os.fchmod(fd, file_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -91,22 +119,32 @@ def atomic_save_npz(path: str, **arrays: np.ndarray) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def load_npz(path: str, expect: Sequence[str] = ()) -> Optional[Dict[str, np.ndarray]]:
+    """All arrays of an ``.npz`` file, or ``None`` when it is missing, cut short or corrupt
+    (every array is read, so zip CRC errors surface here) or lacks a key of ``expect``."""
+    if not os.path.exists(path):
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out = {k: z[k] for k in z.files}
+    except Exception:
+        return None
+    return out if all(k in out for k in expect) else None
+
+
 def cached_arrays(
     kind: str, key: str, compute: Callable[[], Dict[str, np.ndarray]], use_cache: bool = True
 ) -> Dict[str, np.ndarray]:
     """Return ``compute()``'s arrays, from ``<cache>/<kind>/<key>.npz`` when present.
 
-    A corrupt entry (e.g. from an older format) is recomputed and replaced.
+    A corrupt entry (cut short, or from an older format) is recomputed and replaced.
     """
     if not use_cache:
         return compute()
     path = os.path.join(cache_dir(), kind, key + ".npz")
-    if os.path.exists(path):
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
-        except Exception:
-            pass
+    got = load_npz(path)
+    if got is not None:
+        return got
     out = compute()
     atomic_save_npz(path, **out)
     return out

@@ -32,7 +32,7 @@ from typing import Dict, Optional
 import numpy as np
 import scipy.sparse as sp
 
-from dfmjax.cache import atomic_save_npz, cache_dir, content_key
+from dfmjax.cache import atomic_save_npz, cache_dir, content_key, load_npz
 from dfmjax.mesh import Mesh, edge_graph, total_area
 
 __all__ = ["GeodesicDistances", "MODES"]
@@ -95,10 +95,10 @@ class GeodesicDistances:
         if self._local is not None:
             return self._local
         path = os.path.join(self._dir, "local.npz")
-        if self.use_cache and os.path.exists(path):
-            with np.load(path) as z:
-                self._local = sp.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=tuple(z["shape"]))
-            return self._local
+        if self.use_cache:
+            self._local = self._read_local(path)
+            if self._local is not None:
+                return self._local
         v, f = _gdist_inputs(self.mesh)
         if self.mode == "exact":
             import gdist
@@ -114,6 +114,18 @@ class GeodesicDistances:
         self._local = S
         return S
 
+    def _read_local(self, path: str) -> Optional[sp.csr_matrix]:
+        """The cached local matrix, or None when absent, cut short, corrupt or of another size
+        (then it is recomputed and replaced, as broken eigenbasis entries are)."""
+        z = load_npz(path, expect=("data", "indices", "indptr", "shape"))
+        n = self.mesh.n_vertices
+        if z is None or tuple(z["shape"]) != (n, n) or len(z["indptr"]) != n + 1:
+            return None
+        try:
+            return sp.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=(n, n))
+        except ValueError:
+            return None
+
     def _dijkstra_local(self, v, f) -> sp.csr_matrix:
         from scipy.sparse.csgraph import dijkstra
 
@@ -127,22 +139,17 @@ class GeodesicDistances:
         self._rows_loaded = True
         if not self.use_cache:
             return
+        n = self.mesh.n_vertices
+        # a foreign, cut-short or corrupt file is skipped: its rows are recomputed (and rewritten)
         for p in sorted(glob.glob(os.path.join(self._dir, "rows-*.npz"))):
-            try:
-                with np.load(p) as z:
-                    for s, r in zip(z["sources"], z["rows"]):
-                        self._rows[int(s)] = r
-            except Exception:
-                continue  # a foreign/corrupt file: its rows are recomputed
+            z = load_npz(p, expect=("sources", "rows"))
+            if z is not None and z["rows"].shape == (len(z["sources"]), n):
+                self._rows.update((int(s), r) for s, r in zip(z["sources"], z["rows"]))
         for p in sorted(glob.glob(os.path.join(self._dir, "trows-*.npz"))):
-            try:
-                with np.load(p) as z:
-                    if not np.isclose(float(z["radius"]), self.row_radius):
-                        continue
-                    for s, r in zip(z["sources"], z["rows"]):
-                        self._trows[int(s)] = r
-            except Exception:
-                continue
+            z = load_npz(p, expect=("sources", "rows", "radius"))
+            if (z is not None and z["rows"].shape == (len(z["sources"]), n)
+                    and np.isclose(float(z["radius"]), self.row_radius)):
+                self._trows.update((int(s), r) for s, r in zip(z["sources"], z["rows"]))
 
     def _ensure_rows(self, sources: np.ndarray, truncated: bool = False) -> None:
         self._load_rows()

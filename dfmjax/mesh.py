@@ -18,6 +18,7 @@ import scipy.sparse as sp
 from dfmjax.errors import MeshError
 
 __all__ = [
+    "MAX_COORDINATE",
     "Mesh",
     "MeshError",
     "load_mesh",
@@ -34,6 +35,12 @@ __all__ = [
     "edge_graph",
     "mean_edge_length",
 ]
+
+
+# Coordinates beyond this overflow squared lengths / areas in float64 (1e154 squared is
+# already inf); 1e100 leaves room for sums over millions of faces.
+MAX_COORDINATE = 1e100
+MIN_EXTENT = 1e-100
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -195,6 +202,35 @@ def _edge_face_counts(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
     return counts
 
 
+def _loose_faces(faces: np.ndarray, counts: sp.csr_matrix) -> int:
+    """Faces none of whose three edges is shared with another face."""
+    e = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1), axis=2)  # (m, 3, 2)
+    per_edge = np.asarray(counts[e[..., 0].ravel(), e[..., 1].ravel()]).reshape(-1, 3)
+    return int((per_edge == 1).all(axis=1).sum())
+
+
+def vertex_fans(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Number of separate fans of faces around each vertex, ``(n,) int64``.
+
+    Two faces around a vertex ``v`` are in the same fan when a chain of faces
+    around ``v``, consecutive ones sharing an edge at ``v``, joins them. A
+    manifold vertex (interior or on a boundary) has one fan; a vertex where two
+    bodies touch has two or more; an unused vertex has none.
+    """
+    f = np.asarray(faces, dtype=np.int64)
+    m = len(f)
+    corner_v = f.ravel()  # corner c = 3 * face + j sits at vertex f[face, j]
+    nxt, prv = f[:, [1, 2, 0]].ravel(), f[:, [2, 0, 1]].ravel()
+    # each corner touches its two edges at the vertex; corners sharing such an edge are joined
+    wedge = np.concatenate([corner_v * n_vertices + nxt, corner_v * n_vertices + prv])
+    keys, key_id = np.unique(wedge, return_inverse=True)
+    corners = np.tile(np.arange(3 * m), 2)
+    g = sp.coo_matrix((np.ones(len(corners)), (corners, 3 * m + key_id.ravel())), shape=(3 * m + len(keys),) * 2)
+    _, label = sp.csgraph.connected_components(g, directed=False)
+    fan = np.unique(np.stack([corner_v, label[: 3 * m]], axis=1), axis=0)
+    return np.bincount(fan[:, 0], minlength=n_vertices)
+
+
 def connected_components(mesh: Mesh) -> int:
     """Number of connected components of the vertex-face graph."""
     f = mesh.faces
@@ -208,9 +244,12 @@ def connected_components(mesh: Mesh) -> int:
 def validate_mesh(mesh: Mesh, source: Optional[str] = None, area_tol: float = 1e-12) -> Mesh:
     """Check that a mesh can be used; raise :class:`MeshError` naming the problem.
 
-    Checks, in order: non-empty, finite coordinates, face indices in range,
-    no degenerate (zero-area or repeated-index) faces, no non-manifold edge
-    (shared by more than two faces), no isolated vertex. Several connected
+    Checks, in order: non-empty, finite coordinates of a usable magnitude
+    (below :data:`MAX_COORDINATE`, whose squares must not overflow), face indices
+    in range, no degenerate (zero-area or repeated-index) faces, not a triangle
+    soup (faces that share no vertices, as in STL files), no non-manifold edge
+    (shared by more than two faces), no non-manifold vertex (separate sheets of
+    surface touching at one vertex), no isolated vertex. Several connected
     components only warn.
 
     Args:
@@ -232,6 +271,18 @@ def validate_mesh(mesh: Mesh, source: Optional[str] = None, area_tol: float = 1e
         raise MeshError(
             f"{where}: {int(bad.sum())} vertices have NaN/inf coordinates (first: vertex {int(np.argmax(bad))})"
         )
+    big = np.abs(v).max(axis=1)
+    if big.max() > MAX_COORDINATE:
+        i = int(np.argmax(big))
+        raise MeshError(
+            f"{where}: coordinates of magnitude up to {big[i]:.3g} (vertex {i}) overflow the area and Laplacian "
+            f"computations in float64; rescale the mesh (every |coordinate| must stay below {MAX_COORDINATE:.0e})"
+        )
+    extent = float((v.max(axis=0) - v.min(axis=0)).max())
+    if 0 < extent < MIN_EXTENT:
+        raise MeshError(
+            f"{where}: the mesh is {extent:.3g} units across: its face areas underflow in float64; rescale the mesh"
+        )
     if f.min() < 0 or f.max() >= len(v):
         raise MeshError(
             f"{where}: face indices out of range [0, {len(v) - 1}] (found {int(f.min())}..{int(f.max())})"
@@ -244,12 +295,27 @@ def validate_mesh(mesh: Mesh, source: Optional[str] = None, area_tol: float = 1e
             f"{where}: {int(degenerate.sum())} degenerate (zero-area) faces (first: face {int(np.argmax(degenerate))})"
         )
     counts = _edge_face_counts(f, len(v))
+    loose = _loose_faces(f, counts)
+    if len(f) > 1 and loose > len(f) // 2:
+        raise MeshError(
+            f"{where}: looks like a triangle soup: {loose} of {len(f)} faces share no edge with any other face "
+            f"({connected_components(mesh)} pieces), as in STL files, where every face has its own vertices; merge "
+            "coincident vertices first (e.g. trimesh.load(path, process=True).export('fixed.off'))"
+        )
     if counts.nnz and counts.data.max() > 2:
         r, c = counts.nonzero()
         k = int(np.argmax(counts.data))
         raise MeshError(
             f"{where}: {int((counts.data > 2).sum())} non-manifold edges shared by more than two faces "
             f"(first: edge {int(r[k])}-{int(c[k])})"
+        )
+    fans = vertex_fans(f, len(v))
+    if (fans > 1).any():
+        i = int(np.argmax(fans > 1))
+        raise MeshError(
+            f"{where}: {int((fans > 1).sum())} non-manifold vertices, where separate pieces of surface touch at a "
+            f"single vertex (first: vertex {i}, shared by {int(fans[i])} separate fans of faces); the maps would be "
+            "meaningless: split such vertices or remove one of the pieces"
         )
     used = np.zeros(len(v), dtype=bool)
     used[f.ravel()] = True
@@ -264,35 +330,69 @@ def validate_mesh(mesh: Mesh, source: Optional[str] = None, area_tol: float = 1e
 
 
 def _read_off(path: str):
-    """Parse an OFF file (triangles only) exactly as stored."""
+    """Parse an OFF file (triangles only) exactly as stored.
+
+    The file must hold exactly the vertices and faces its header announces (extra
+    lines after the faces mean a wrong header), every face line its whole index
+    list, and it must end with a newline (a file cut inside its last face could
+    otherwise read a shortened index as a valid one).
+    """
     try:
         with open(path, "r") as f:
-            tokens = []
-            for line in f:
-                line = line.split("#", 1)[0].strip()
-                if line:
-                    tokens.append(line)
+            text = f.read()
     except (OSError, UnicodeDecodeError) as e:
         raise MeshError(f"{path}: cannot be read ({e})") from None
+    lines = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
+    tokens = [ln for ln in lines if ln]
+
+    def bad(why):
+        return MeshError(f"{path}: cannot be read as an OFF mesh ({why})")
+
+    if not tokens:
+        raise bad("no content")
+    head = tokens[0].split()
+    if head[0].upper() not in ("OFF", "COFF", "NOFF"):
+        raise bad("missing OFF header")
+    rest, body = head[1:], tokens[1:]
+    if not rest:
+        if not body:
+            raise bad("no vertex/face counts after the header")
+        rest, body = body[0].split(), body[1:]
     try:
-        head = tokens[0].split()
-        if head[0].upper() not in ("OFF", "COFF", "NOFF"):
-            raise ValueError("missing OFF header")
-        rest = head[1:]
-        body = tokens[1:]
-        if not rest:
-            rest, body = body[0].split(), body[1:]
         nv, nf = int(rest[0]), int(rest[1])
-        vert_rows = [ln.split()[:3] for ln in body[:nv]]
-        vertices = np.array(vert_rows, dtype=np.float64).reshape(nv, 3)
-        face_rows = [ln.split() for ln in body[nv : nv + nf]]
-        if len(face_rows) != nf or len(vert_rows) != nv:
-            raise ValueError(f"header announces {nv} vertices and {nf} faces, file is shorter")
-        if any(int(r[0]) != 3 for r in face_rows):
-            raise ValueError("only triangle faces are supported")
+    except (ValueError, IndexError):
+        raise bad(f"the counts line {' '.join(rest)!r} is not '<vertices> <faces> <edges>'") from None
+    if nv < 0 or nf < 0:
+        raise bad(f"negative counts in the header ({nv} vertices, {nf} faces)")
+    if len(body) < nv + nf:
+        raise bad(f"header announces {nv} vertices and {nf} faces, the file holds only {len(body)} lines of them: "
+                  "it is cut short")
+    if len(body) > nv + nf:
+        raise bad(f"header announces {nv} vertices and {nf} faces, but {len(body) - nv - nf} more lines follow the "
+                  "faces: the header's counts are wrong")
+    if not text.rstrip(" \t").endswith(("\n", "\r")):
+        raise bad("the file does not end with a newline after its last face: it looks cut short (re-export it; "
+                  "if it is complete, add the final newline)")
+    vert_rows = [ln.split() for ln in body[:nv]]
+    short = [i for i, r in enumerate(vert_rows) if len(r) < 3]
+    if short:
+        raise bad(f"vertex {short[0]} has {len(vert_rows[short[0]])} of 3 coordinates")
+    face_rows = [ln.split() for ln in body[nv:]]
+    try:
+        vertices = np.array([r[:3] for r in vert_rows], dtype=np.float64).reshape(nv, 3)
+        counts = np.array([r[0] for r in face_rows], dtype=np.int64)
+    except ValueError as e:
+        raise bad(f"non-numeric value ({e})") from None
+    if (counts != 3).any():
+        i = int(np.argmax(counts != 3))
+        raise bad(f"only triangle faces are supported (face {i} has {counts[i]} vertices)")
+    short = [i for i, r in enumerate(face_rows) if len(r) < 4]
+    if short:
+        raise bad(f"face {short[0]} lists {len(face_rows[short[0]]) - 1} of 3 vertex indices: the file is cut short")
+    try:
         faces = np.array([r[1:4] for r in face_rows], dtype=np.int64).reshape(nf, 3)
-    except (ValueError, IndexError) as e:
-        raise MeshError(f"{path}: cannot be read as an OFF mesh ({e})") from None
+    except ValueError as e:
+        raise bad(f"non-integer vertex index ({e})") from None
     return vertices, faces
 
 
