@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from dfmjax.fmaps import SixMaps
 
-__all__ = ["frobenius_sq", "spectral_loss", "per_map_losses", "batched_spectral_loss"]
+__all__ = ["frobenius_sq", "spectral_loss", "batched_spectral_loss"]
 
 
 def frobenius_sq(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -21,11 +21,6 @@ def frobenius_sq(a: jax.Array, b: jax.Array) -> jax.Array:
     if a.shape != b.shape:
         raise ValueError(f"shape mismatch: {a.shape} vs {b.shape}")
     return jnp.sum(jnp.square(a - b))
-
-
-def per_map_losses(pred: SixMaps, gt: SixMaps) -> SixMaps:
-    """The six squared Frobenius distances, one scalar per field (for logging)."""
-    return SixMaps(*[frobenius_sq(p, g) for p, g in zip(pred, gt)])
 
 
 def spectral_loss(pred: SixMaps, gt: SixMaps) -> jax.Array:

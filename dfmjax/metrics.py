@@ -9,7 +9,7 @@ mean over pairs; reported x100 (SPEC.md).
 
 from __future__ import annotations
 
-from typing import Dict, Optional, Sequence
+from typing import Optional
 
 import numpy as np
 
@@ -19,7 +19,6 @@ from dfmjax.geodesic import GeodesicDistances
 __all__ = [
     "landmark_errors",
     "map_error",
-    "either_error",
     "cumulative_curve",
     "DEFAULT_THRESHOLDS",
 ]
@@ -43,11 +42,6 @@ def landmark_errors(p2p_ab: np.ndarray, gt: GroundTruth, geo_b: GeodesicDistance
 def map_error(p2p_ab: np.ndarray, gt: GroundTruth, geo_b: GeodesicDistances) -> float:
     """Mean normalised geodesic error of a point map, x100."""
     return float(100.0 * landmark_errors(p2p_ab, gt, geo_b).mean())
-
-
-def either_error(direct: float, symmetric: float) -> float:
-    """The error of a map scored against direct OR symmetric ground truth: the smaller mean."""
-    return float(min(direct, symmetric))
 
 
 def cumulative_curve(errors: np.ndarray, thresholds: Optional[np.ndarray] = None) -> np.ndarray:

@@ -6,14 +6,8 @@ several of them preparing the same dataset never corrupt each other's output.
 
 from __future__ import annotations
 
-import os
 import sys
 from typing import Any, Callable, List, Sequence
-
-
-def default_workers() -> int:
-    """All cores but none reserved: ``os.cpu_count()``."""
-    return max(1, os.cpu_count() or 1)
 
 
 def map_with_progress(

@@ -9,21 +9,19 @@ so the spectral coefficients of a function ``f`` are ``Phi^T M f``.
 from __future__ import annotations
 
 import dataclasses
-from typing import Iterable, List, Optional, Sequence
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from dfmjax.cache import cached_arrays, content_key
-from dfmjax.mesh import Mesh, face_areas
+from dfmjax.mesh import Mesh, vertex_areas
 
 __all__ = [
     "Basis",
     "cotangent_laplacian",
     "lumped_mass",
     "laplacian_basis",
-    "laplacian_bases",
     "fmap_from_landmarks",
 ]
 
@@ -92,8 +90,7 @@ def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matri
 
 def lumped_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Lumped mass: a third of the area of each adjacent triangle, ``(n,) float64``."""
-    fa = face_areas(vertices, faces) / 3.0
-    return np.bincount(np.asarray(faces).ravel(), weights=np.repeat(fa, 3), minlength=len(vertices))
+    return vertex_areas(vertices, faces)
 
 
 def _compute_basis(vertices: np.ndarray, faces: np.ndarray, k: int) -> dict:
@@ -159,22 +156,6 @@ def laplacian_basis(mesh: Mesh, k: int, use_cache: bool = True, exact_k: bool = 
     key = content_key(mesh.vertices, mesh.faces, k=kc, v=2)
     out = cached_arrays("basis", key, lambda: _compute_basis(mesh.vertices, mesh.faces, kc), use_cache)
     return Basis(out["evals"], out["evecs"], out["mass"]).truncate(int(k))
-
-
-def laplacian_bases(
-    meshes: Sequence[Mesh], k: int, use_cache: bool = True, progress: bool = True, workers: int = 1
-) -> List[Basis]:
-    """Bases of many meshes, with a progress bar, optionally over a process pool."""
-    from dfmjax.parallel import map_with_progress
-
-    return map_with_progress(
-        _basis_worker, [(m, k, use_cache) for m in meshes], desc=f"eigenbases k={k}", progress=progress, workers=workers
-    )
-
-
-def _basis_worker(args) -> Basis:
-    mesh, k, use_cache = args
-    return laplacian_basis(mesh, k, use_cache)
 
 
 def fmap_from_landmarks(evecs_src: np.ndarray, evecs_tgt: np.ndarray, lm_src: np.ndarray, lm_tgt: np.ndarray) -> np.ndarray:
