@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dfmjax.features import get_backbone
+from dfmjax.features import backbone_spec
 from dfmjax.fmaps import SixMaps, six_fmaps, spectral_projection
 
 __all__ = ["ModelConfig", "init_params", "shape_features", "shape_descriptors", "pair_fmaps", "shape_record"]
@@ -46,26 +46,24 @@ class ModelConfig:
     lam: float = 1e-3
 
     def backbone_module(self):
-        return get_backbone(self.backbone)
+        return backbone_spec(self.backbone).module
 
     def backbone_config(self):
-        """The backbone's config dataclass; ``("preset", name)`` starts from a named preset
-        of the backbone module (e.g. ``"cpu"``, ``"paper"``) and the other entries override it."""
+        """The backbone's config dataclass; ``("preset", name)`` starts from one of the
+        backbone's registered presets (e.g. ``"cpu"``, ``"paper"``) and the other entries
+        override it (:func:`dfmjax.features.register_backbone` declares both)."""
         from dfmjax.errors import DfmError
 
-        mod = self.backbone_module()
-        cls = getattr(mod, "KPConvConfig", None) or getattr(mod, "DiffusionNetConfig")
+        spec = backbone_spec(self.backbone)
+        cls = spec.config_class
         fields = dict(self.backbone_cfg)
         preset = fields.pop("preset", None)
         if preset is None:
             base = cls()
+        elif preset in spec.presets:
+            base = spec.presets[preset]
         else:
-            presets = {
-                n.lower().replace("_config", ""): v for n, v in vars(mod).items() if isinstance(v, cls) and n.isupper()
-            }
-            if preset not in presets:
-                raise DfmError(f"unknown {self.backbone} preset {preset!r}: expected one of {sorted(presets)}")
-            base = presets[preset]
+            raise DfmError(f"unknown {self.backbone} preset {preset!r}: expected one of {sorted(spec.presets)}")
         unknown = set(fields) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise DfmError(f"unknown {self.backbone} option(s): {', '.join(sorted(unknown))}")

@@ -1,8 +1,14 @@
-"""Feature extractors (backbones) for the dual Siamese network.
+"""Feature extractors (backbones) for the dual Siamese network, and their interface.
 
-Every backbone module (``kpconv``, ``diffusionnet``) offers the same four
-things, so that the model, training, inference and evaluation code never look
-inside one:
+A backbone is a module that satisfies :class:`BackboneModule` and registers
+itself with :func:`register_backbone` (its name, the module, its config
+dataclass and its named presets); :func:`backbone_spec` finds it by name, so the
+model, training, inference and evaluation code never look inside one.
+``kpconv`` and ``diffusionnet`` register themselves when imported (this package
+imports them on first request); a third backbone does the same from its own
+module, which the user imports before naming it in a ``ModelConfig``.
+
+Every backbone module offers the same things:
 
 ``preprocess(mesh, basis, cfg) -> dict[str, np.ndarray]``
     numpy/scipy, not differentiated, cached on disk by content. Unpadded
@@ -38,21 +44,90 @@ inside one:
     scaling of ``xyz`` (and of whatever the backbone derives from it).
 """
 
-from typing import Any
+from __future__ import annotations
 
-__all__ = ["get_backbone"]
+import dataclasses
+import importlib
+import types
+from typing import Any, Dict, Mapping, Protocol, Tuple, runtime_checkable
+
+__all__ = ["BackboneModule", "BackboneSpec", "register_backbone", "backbone_spec", "backbone_names", "get_backbone"]
+
+
+@runtime_checkable
+class BackboneModule(Protocol):
+    """What a backbone module provides (a module, or any object with these attributes)."""
+
+    Backbone: type  # a flax.linen.Module class, constructed as ``Backbone(cfg)``
+
+    def preprocess(self, mesh, basis, cfg) -> Dict[str, Any]: ...
+
+    def sizes(self, inputs: Dict[str, Any]) -> Dict[str, int]: ...
+
+    def pad(self, inputs: Dict[str, Any], sizes: Dict[str, int]) -> Dict[str, Any]: ...
+
+    def augment(self, inputs: Dict[str, Any], key, cfg) -> Dict[str, Any]: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class BackboneSpec:
+    """A registered backbone.
+
+    Attributes:
+      name: the name a ``ModelConfig.backbone`` uses.
+      module: the :class:`BackboneModule`.
+      config_class: its frozen config dataclass (``ModelConfig.backbone_cfg`` holds
+        keyword arguments of it).
+      presets: named configurations (``("preset", name)`` in ``backbone_cfg``).
+    """
+
+    name: str
+    module: Any
+    config_class: type
+    presets: Mapping[str, Any]
+
+
+_REGISTRY: Dict[str, BackboneSpec] = {}
+#: Built-in backbones, imported (and so registered) on first request.
+_BUILTIN = {"kpconv": "dfmjax.features.kpconv", "diffusionnet": "dfmjax.features.diffusionnet"}
+
+
+def register_backbone(name: str, module: Any, config_class: type, presets: Mapping[str, Any]) -> BackboneSpec:
+    """Register a backbone under ``name`` (re-registering the same name replaces it).
+
+    Raises:
+      TypeError: ``module`` lacks part of :class:`BackboneModule`, ``config_class`` is not a
+        dataclass, or a preset is not an instance of it.
+    """
+    if not isinstance(module, BackboneModule):
+        missing = [m for m in ("Backbone", "preprocess", "sizes", "pad", "augment") if not hasattr(module, m)]
+        raise TypeError(f"backbone {name!r}: {module!r} does not provide {', '.join(missing)}")
+    if not dataclasses.is_dataclass(config_class):
+        raise TypeError(f"backbone {name!r}: config class {config_class!r} is not a dataclass")
+    bad = [k for k, v in presets.items() if not isinstance(v, config_class)]
+    if bad:
+        raise TypeError(f"backbone {name!r}: presets {bad} are not {config_class.__name__} instances")
+    spec = BackboneSpec(name, module, config_class, types.MappingProxyType(dict(presets)))
+    _REGISTRY[name] = spec
+    return spec
+
+
+def backbone_spec(name: str) -> BackboneSpec:
+    """The registered backbone ``name`` (importing a built-in one on first use)."""
+    if name not in _REGISTRY and name in _BUILTIN:
+        importlib.import_module(_BUILTIN[name])
+    if name not in _REGISTRY:
+        from dfmjax.errors import DfmError
+
+        raise DfmError(f"unknown backbone {name!r}: expected one of {', '.join(backbone_names())}")
+    return _REGISTRY[name]
+
+
+def backbone_names() -> Tuple[str, ...]:
+    """Names of the built-in and registered backbones."""
+    return tuple(sorted(set(_BUILTIN) | set(_REGISTRY)))
 
 
 def get_backbone(name: str) -> Any:
-    """The backbone module by name: ``"kpconv"`` or ``"diffusionnet"``."""
-    if name == "kpconv":
-        from dfmjax.features import kpconv
-
-        return kpconv
-    if name == "diffusionnet":
-        from dfmjax.features import diffusionnet
-
-        return diffusionnet
-    from dfmjax.errors import DfmError
-
-    raise DfmError(f"unknown backbone {name!r}: expected 'kpconv' or 'diffusionnet'")
+    """The backbone module by name (``backbone_spec(name).module``)."""
+    return backbone_spec(name).module

@@ -41,6 +41,7 @@ key                 shape, dtype   meaning
 from __future__ import annotations
 
 import dataclasses
+import sys
 from typing import Dict
 
 import flax.linen as nn
@@ -49,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dfmjax.errors import DfmError
+from dfmjax.features import register_backbone
 from dfmjax.features.operators import gradient_matrices, mesh_operators, pointcloud_operators
 from dfmjax.mesh import Mesh, normalize_area
 from dfmjax.spectral import laplacian_basis
@@ -378,3 +380,7 @@ def augment(inputs: Dict[str, jax.Array], key: jax.Array, cfg: DiffusionNetConfi
         sc = jax.random.uniform(k2, (3,), minval=1.0 - cfg.aug_scale, maxval=1.0 + cfg.aug_scale)
         xyz = xyz * sc[None, :].astype(xyz.dtype)
     return {**inputs, "xyz": xyz}
+
+
+register_backbone("diffusionnet", sys.modules[__name__], DiffusionNetConfig,
+                  {"cpu": CPU_CONFIG, "cpu_large": CPU_LARGE_CONFIG, "full": FULL_CONFIG})

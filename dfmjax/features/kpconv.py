@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
 from typing import Any, Dict, Optional, Sequence, Tuple
 
 import flax.linen as nn
@@ -59,6 +60,7 @@ import numpy as np
 
 from dfmjax.errors import DfmError
 from dfmjax.features import pyramid as _pyr
+from dfmjax.features import register_backbone
 from dfmjax.mesh import Mesh
 
 __all__ = [
@@ -645,3 +647,6 @@ def init_params(cfg: KPConvConfig, key: jax.Array, inputs: Dict[str, Any]):
 def count_params(params) -> int:
     """Total number of scalars in a parameter pytree."""
     return int(sum(np.prod(np.shape(x)) for x in jax.tree_util.tree_leaves(params)))
+
+
+register_backbone("kpconv", sys.modules[__name__], KPConvConfig, {"paper": PAPER, "cpu": CPU})
