@@ -313,6 +313,8 @@ def _timing(maps):
 def run_baselines(ds, geo_of, pairs, pyfm_pairs, cfg, cache_root, rows=None):
     from tqdm import tqdm
 
+    from pyfm_peer import pyfm_maps  # benchmarks/, beside this script
+
     from dfmjax import baselines as bl
 
     cache = BaselineCache(cache_root)
@@ -347,10 +349,10 @@ def run_baselines(ds, geo_of, pairs, pyfm_pairs, cfg, cache_root, rows=None):
         elif method == "axiomatic_self":
             maps = bl.axiomatic_maps(prep(a), None, cfg, kinds=("self_symmetry",))
         elif method == "pyfm":
-            maps = bl.pyfm_maps(ds.mesh_path(a), ds.mesh_path(b), kinds=("direct", "symmetric"), cfg=cfg,
-                                meshes=pyfm_meshes)
+            maps = pyfm_maps(ds.mesh_path(a), ds.mesh_path(b), kinds=("direct", "symmetric"), cfg=cfg,
+                             meshes=pyfm_meshes)
         elif method == "pyfm_self":
-            maps = bl.pyfm_maps(ds.mesh_path(a), None, kinds=("self_symmetry",), cfg=cfg, meshes=pyfm_meshes)
+            maps = pyfm_maps(ds.mesh_path(a), None, kinds=("self_symmetry",), cfg=cfg, meshes=pyfm_meshes)
         t_score = time.perf_counter()
         errs, means = _score(ds, geo_of, maps, a, b if b is not None else a, rows)
         timing = dict(_timing(maps), score_s=time.perf_counter() - t_score)  # geodesics: not part of total_s

@@ -199,13 +199,20 @@ def test_axiomatic_maps_on_the_template(template):
 
 
 def test_pyfm_maps_runs(template, tmp_path):
-    """pyFM's pipeline through our wrapper: right lengths, and its self-symmetry finds the mirror."""
+    """pyFM's pipeline through the benchmarks' peer wrapper: right lengths, and its self-symmetry
+    finds the mirror."""
+    import os
+    import sys
+
     from dfmjax.mesh import save_off
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+    from pyfm_peer import pyfm_maps
 
     mesh, sym = template["mesh"], template["sym"]
     path = str(tmp_path / "t.off")
     save_off(path, mesh)
-    out = bl.pyfm_maps(path, None, kinds=("self_symmetry",), cfg=CFG, k_process=64)
+    out = pyfm_maps(path, None, kinds=("self_symmetry",), cfg=CFG, k_process=64)
     p2p = out["self_symmetry"]["zoomout"]
     assert p2p.shape == (mesh.n_vertices,)
     assert np.mean(p2p == sym) > 0.5
