@@ -1,6 +1,6 @@
 """Six-map solve throughput: jit+vmap over pairs vs a straightforward numpy loop over rows.
 
-Both solve the same problems (SPEC.md step 4: six maps per pair, each row of
+Both solve the same problems (docs/method.md §3: six maps per pair, each row of
 each map one ``k x k`` system) in float32, in the same run; the figure is
 pairs per second and the ratio. Writes ``benchmarks/results/fmap_solve.json``.
 

@@ -5,7 +5,7 @@ point map M -> N is refined from the SAME initial functional map C_NM by both
 implementations with the same schedule:
 
 * init: the ground-truth functional map at k = 20 (landmark least squares,
-  SPEC.md), zero-padded to 30 x 30 -- a deliberately coarse start;
+  docs/method.md §3), zero-padded to 30 x 30 -- a deliberately coarse start;
 * pyFM: ``pyFM.refine.zoomout.zoomout_refine(C_NM, evects_N, evects_M, nit=70,
   step=1, A2=diag(mass_M), return_p2p=True)`` (what ``mesh_zoomout_refine`` does);
 * ours: ``dfmjax.zoomout.zoomout(C_NM, evecs_N, evecs_M, k_end=100, step=1,

@@ -79,7 +79,7 @@ flags.DEFINE_float("watchdog", 900.0, "Training: exit if no step finishes for th
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory (default $DFMJAX_CACHE or ~/.cache/dfmjax).")
 flags.DEFINE_bool("progress", True, "Progress bars.")
 
-#: Paper numbers (x100, FAUST_r), SPEC.md. For refinement methods other than ZoomOut the
+#: Paper numbers (x100, FAUST_r), as docs/method.md §4 defines them. For refinement methods other than ZoomOut the
 #: number sits in the column of the method's final (refined) map; see each row's note.
 PAPER_ROWS = {
     "Ours (paper)": dict(direct_raw=3.1, direct_zoomout=1.9, symmetric_zoomout=3.0, self_symmetry_zoomout=2.6,

@@ -261,7 +261,7 @@ class ShapeDataset:
         return GroundTruth(s[keep], t[keep], kind)
 
     def gt_fmap(self, src: str, tgt: str, kind: str, k: int) -> np.ndarray:
-        """Ground-truth functional map ``C_src->tgt`` ``(k, k) float64`` (SPEC.md formula)."""
+        """Ground-truth functional map ``C_src->tgt`` ``(k, k) float64`` (docs/method.md §3, Ground truth)."""
         gt = self.ground_truth(src, tgt, kind)
         return fmap_from_landmarks(self.basis(src, k).evecs, self.basis(tgt, k).evecs, gt.src, gt.tgt)
 

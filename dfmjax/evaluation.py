@@ -1,6 +1,6 @@
 """Scoring a matcher on a dataset: direct, symmetric and self-symmetry errors, raw and refined.
 
-Protocol (SPEC.md): for each ordered pair (a, b) the point map a -> b is scored
+Protocol (docs/method.md §4): for each ordered pair (a, b) the point map a -> b is scored
 against the direct ground truth (``a.vts`` with ``b.vts``) and the symmetric
 one (``a.vts`` with ``b.sym.vts``); each shape's self-symmetry against
 ``a.vts`` with ``a.sym.vts``. Errors are exact geodesic errors x100 unless
@@ -24,7 +24,7 @@ __all__ = ["evaluate", "make_validation_fn", "save_point_map"]
 
 
 def save_point_map(path: str, p2p: np.ndarray) -> None:
-    """One 0-based integer per line (SPEC.md), written atomically."""
+    """One 0-based integer per line (docs/method.md), written atomically."""
     from dfmjax.cache import atomic_write_text
 
     atomic_write_text(path, "\n".join(str(int(i)) for i in p2p) + "\n")

@@ -1,4 +1,4 @@
-"""Functional maps from spectral descriptors (SPEC.md steps 3-4), in JAX.
+"""Functional maps from spectral descriptors (docs/method.md §3), in JAX.
 
 Conventions (as in pyFM): ``C_ab`` maps functions on shape a to functions on
 shape b; it has shape ``(k_b, k_a)`` and acts on spectral coefficient vectors,
@@ -71,7 +71,7 @@ def projection_matrix(evecs: jax.Array, mask: Optional[jax.Array] = None, rtol: 
 
 
 def spectral_projection(feats: jax.Array, evecs: jax.Array, mask: Optional[jax.Array] = None) -> jax.Array:
-    """Spectral descriptors ``F_hat = Phi^+ F`` (SPEC.md step 3).
+    """Spectral descriptors ``F_hat = Phi^+ F`` (docs/method.md §3).
 
     Args:
       feats: ``(P, D)`` float per-point descriptors on the feature points.
@@ -172,7 +172,7 @@ def solve_fmaps_shared(
 def solve_fmap(
     X: jax.Array, Y: jax.Array, evals_src: jax.Array, evals_tgt: jax.Array, lam: float = 1e-3, method: str = "cholesky"
 ) -> jax.Array:
-    """The regularised functional map from X's shape to Y's shape (SPEC.md step 4).
+    """The regularised functional map from X's shape to Y's shape (docs/method.md §3).
 
     ``C = argmin ||C X - Y||_F^2 + lam ||C diag(evals_src) - diag(evals_tgt) C||_F^2``,
     by the per-row closed form (``k_tgt`` independent ``k_src x k_src`` solves, batched).
@@ -192,7 +192,7 @@ def solve_fmap(
 
 
 class SixMaps(NamedTuple):
-    """The six functional maps of one pair (M, N) (SPEC.md step 4 table).
+    """The six functional maps of one pair (M, N) (the table of docs/method.md §3).
 
     Each field is a ``C`` matrix in the ``C_ab`` convention (functions on a to
     functions on b, shape ``(k_b, k_a)``):
@@ -237,7 +237,7 @@ def six_fmaps(
       method: linear solver, ``"cholesky"`` or ``"lu"`` (see :func:`solve_fmaps_shared`).
 
     Returns:
-      :class:`SixMaps` following SPEC.md exactly, with ``(A, B)`` the column-wise
+      :class:`SixMaps` following docs/method.md §3 exactly, with ``(A, B)`` the column-wise
       concatenation: direct_mn: X=(F1,F2), Y=(G1,G2); direct_nm: X=(G1,G2),
       Y=(F1,F2); symmetric_mn: X=(F1,F2), Y=(G2,G1); symmetric_nm: X=(G1,G2),
       Y=(F2,F1); self_m: X=(F1,F2), Y=(F2,F1); self_n: X=(G1,G2), Y=(G2,G1).

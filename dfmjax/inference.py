@@ -65,7 +65,7 @@ class MatchResult:
 
 
 def _p2p_spec(name: str):
-    """(C field, evecs of C's source, evecs of C's target): p2p_xy comes from C_yx (SPEC.md)."""
+    """(C field, evecs of C's source, evecs of C's target): p2p_xy comes from C_yx (docs/method.md)."""
     return {
         "direct_ab": ("direct_nm", "b", "a"),
         "direct_ba": ("direct_mn", "a", "b"),

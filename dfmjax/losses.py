@@ -1,4 +1,4 @@
-"""The supervised spectral loss (SPEC.md step 5).
+"""The supervised spectral loss (docs/method.md §3, Loss).
 
 For one pair, the sum over the six maps of :class:`dfmjax.fmaps.SixMaps` of the
 squared Frobenius distance between the predicted and the ground-truth ``C``.

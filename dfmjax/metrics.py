@@ -4,7 +4,7 @@ For a point map ``p2p_ab`` (length ``n_a``, indices into b) and ground-truth
 landmark pairs ``(s_i on a, t_i on b)``, the error at landmark ``i`` is the
 geodesic distance on b between ``p2p_ab[s_i]`` and ``t_i``, divided by
 sqrt(area of b). A map's error is the mean over landmarks; a method's error the
-mean over pairs; reported x100 (SPEC.md).
+mean over pairs; reported x100 (docs/method.md §4).
 """
 
 from __future__ import annotations

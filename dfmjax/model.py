@@ -4,7 +4,7 @@ Functional throughout: parameters are a dict ``{"feat1": ..., "feat2": ...}``
 of two independent backbone parameter trees built by the same code;
 :func:`shape_descriptors` maps (parameters, one shape's inputs) to spectral
 descriptors and :func:`pair_fmaps` maps two shapes to the six functional maps
-of SPEC.md. Batching over pairs is ``jax.vmap`` of these by the caller.
+of docs/method.md §3. Batching over pairs is ``jax.vmap`` of these by the caller.
 
 A *shape record* (``dict[str, array]``) is the backbone's padded inputs plus
 
@@ -116,7 +116,7 @@ def shape_descriptors(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str
 
 
 def pair_fmaps(params, cfg: ModelConfig, rec_m, rec_n) -> SixMaps:
-    """The six functional maps of a pair (M, N) (SPEC.md table)."""
+    """The six functional maps of a pair (M, N) (docs/method.md §3)."""
     F1, F2 = shape_descriptors(params, cfg, rec_m)
     G1, G2 = shape_descriptors(params, cfg, rec_n)
     return six_fmaps(F1, F2, G1, G2, rec_m["fm_evals"][: cfg.k], rec_n["fm_evals"][: cfg.k], cfg.lam)

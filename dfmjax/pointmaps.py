@@ -1,4 +1,4 @@
-"""Point maps from functional maps and back (SPEC.md step 7), in JAX.
+"""Point maps from functional maps and back (docs/method.md §3, Inference), in JAX.
 
 Conventions (pyFM's): ``C_ab`` maps functions on a to functions on b, shape
 ``(k_b, k_a)``; ``p2p_ba`` is a point map from b to a: an int32 array of length
@@ -127,7 +127,7 @@ def p2p_from_fmap(
     mask_a: Optional[jax.Array] = None,
     chunk: int = DEFAULT_CHUNK,
 ) -> jax.Array:
-    """Point map b -> a from a functional map a -> b (SPEC.md convention).
+    """Point map b -> a from a functional map a -> b (docs/method.md §2).
 
     Vertex ``y`` of b is sent to the vertex ``x`` of a minimising
     ``|| (evecs_a[:, :k_a] C_ab^T)[x] - evecs_b[y, :k_b] ||``.

@@ -36,7 +36,7 @@ __all__ = ["TrainConfig", "gt_six_maps", "make_optimizer", "make_train_step", "t
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """A training run. The defaults are the paper's (Section 3.2 / SPEC.md step 6).
+    """A training run. The defaults are the paper's (Section 3.2; docs/method.md §3).
 
     Attributes:
       model: network and functional-map layer.
@@ -100,7 +100,7 @@ def _lstsq_fmap(A_tgt: jax.Array, A_src: jax.Array) -> jax.Array:
 
 
 def gt_six_maps(lm_m, sym_m, lm_n, sym_n) -> SixMaps:
-    """Ground-truth six maps of one pair from eigenvectors at landmarks (SPEC.md formula).
+    """Ground-truth six maps of one pair from eigenvectors at landmarks (docs/method.md §3, Ground truth).
 
     ``lm_x``: ``(L, k)`` = Phi_x[x.vts]; ``sym_x``: ``(L, k)`` = Phi_x[x.sym.vts].
     """

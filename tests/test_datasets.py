@@ -47,7 +47,7 @@ def test_layout_and_split(faust):
 def test_ground_truth_scores_zero_on_unambiguous_landmarks(faust, geo_b, kind):
     gt = faust.ground_truth(A, B, kind)
     # Landmarks whose source vertex is shared with a landmark that has another
-    # target are ambiguous for any vertex map (SPEC.md): keep the others.
+    # target are ambiguous for any vertex map (docs/method.md §4): keep the others.
     uniq, inv = np.unique(gt.src, return_inverse=True)
     n_targets = np.array([len(set(gt.tgt[inv == u])) for u in range(len(uniq))])
     clean = n_targets[inv] == 1

@@ -197,7 +197,7 @@ def test_six_maps_match_ground_truth_and_are_mutually_consistent(rng, six_jit):
 
 
 def test_six_maps_follow_the_table(rng, six_jit):
-    """Each field equals solve_fmap on the SPEC.md (X, Y) pair, on generic (non-consistent) inputs."""
+    """Each field equals solve_fmap on the (X, Y) pair of docs/method.md §3, on generic (non-consistent) inputs."""
     ev_m = jnp.asarray(_evals(rng), jnp.float32)
     ev_n = jnp.asarray(_evals(rng), jnp.float32)
     F1, F2, G1, G2 = [jnp.asarray(rng.standard_normal((K, D)), jnp.float32) for _ in range(4)]
