@@ -4,37 +4,89 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 import sys
 from typing import Callable
 
 from dfmjax.errors import DfmError
 
-__all__ = ["run", "start", "load_config_file", "fail"]
+__all__ = ["run", "start", "load_config_file", "fail", "one_line"]
+
+
+def one_line(message: str, limit: int = 600) -> str:
+    """The first non-empty line of ``message``, at most ``limit`` characters (library errors from
+    orbax or XLA can run to thousands of lines)."""
+    lines = [ln.strip() for ln in str(message).splitlines() if ln.strip()]
+    text = lines[0] if lines else "(no message)"
+    more = len(lines) > 1 or len(text) > limit
+    return text[:limit] + (" ..." if more else "")
 
 
 def fail(message: str, code: int = 2) -> None:
-    """Print ``error: message`` on stderr and exit with ``code``."""
-    sys.stderr.write(f"error: {message}\n")
+    """Print ``error: message`` (one line) on stderr and exit with ``code`` at once.
+
+    ``os._exit``: the interpreter's shutdown would otherwise let pending asynchronous work of
+    the libraries (orbax/tensorstore event loops) print tracebacks after the message.
+    """
+    sys.stdout.flush()
+    sys.stderr.write(f"error: {one_line(message)}\n")
     sys.stderr.flush()
-    os._exit(code) if code == 3 else sys.exit(code)
+    os._exit(code)
+
+
+def _flag_of(e: Exception) -> str:
+    name = getattr(e, "flagname", None)
+    if not name:
+        m = re.search(r"--?([A-Za-z_][\w-]*)", str(e)) or re.search(r"'([A-Za-z_][\w-]*)'", str(e))
+        name = m.group(1) if m else "?"
+    return f"--{name}"
+
+
+def _warning_line(message, category, filename, lineno, line=None) -> str:
+    return f"warning: {message}\n"
 
 
 def run(main: Callable) -> None:
-    """``absl.app.run(main)``, turning :class:`DfmError` (and a missing file) into one line."""
-    from absl import app, logging
+    """``absl.app.run(main)`` with every failure as one ``error: ...`` line and no traceback.
+
+    Bad flags (unknown, ill-typed, out of an enum) and :class:`DfmError` exit with status 2; a
+    file-system error (missing file, no permission, disk full) names the file, status 2; an
+    unexpected error says so in one line, status 1 (``DFMJAX_DEBUG=1`` shows its traceback).
+    Warnings print as one ``warning: ...`` line each.
+    """
+    import warnings
+
+    from absl import app, flags, logging
+
+    warnings.formatwarning = _warning_line
+
+    def parse(argv):
+        try:
+            return flags.FLAGS(argv)
+        except flags.Error as e:
+            fail(f"bad flag ({_flag_of(e)}): {e}")
 
     def wrapped(argv):
-        logging.set_verbosity(logging.WARNING)  # keep orbax's INFO chatter out of the console
+        logging.set_verbosity(logging.ERROR)  # keep orbax's INFO/WARNING chatter out of the console
         try:
             return main(argv)
         except DfmError as e:
             fail(str(e))
         except FileNotFoundError as e:
             fail(f"{e.filename}: no such file")
+        except OSError as e:
+            where = e.filename or "?"
+            fail(f"cannot read or write a file ({where}): {e.strerror or e}")
+        except MemoryError:
+            fail("out of memory: the shapes are too large for this machine (try fewer vertices or --k_refine 0)")
         except KeyboardInterrupt:
             fail("interrupted", 130)
+        except Exception as e:  # a bug, not bad input: still one line unless asked for the traceback
+            if os.environ.get("DFMJAX_DEBUG"):
+                raise
+            fail(f"internal error ({type(e).__name__}): {e} [set DFMJAX_DEBUG=1 for the traceback]", 1)
 
-    app.run(wrapped)
+    app.run(wrapped, flags_parser=parse)
 
 
 def start(argv, cache_dir: str = None) -> None:

@@ -20,7 +20,7 @@ from dfmjax.datasets import ShapeDataset
 from dfmjax.geodesic import GeodesicDistances
 from dfmjax.metrics import landmark_errors
 
-__all__ = ["evaluate", "make_validation_fn", "save_point_map"]
+__all__ = ["evaluate", "write_results", "curve_paths", "make_validation_fn", "save_point_map"]
 
 
 def save_point_map(path: str, p2p: np.ndarray) -> None:
@@ -41,6 +41,8 @@ def evaluate(
     workers: int = 1,
     devices: Optional[Sequence] = None,
     shard_processes: bool = False,
+    records_dir: Optional[str] = None,
+    written: Optional[List[str]] = None,
 ) -> Dict:
     """Evaluate ``matcher`` (a :class:`dfmjax.inference.Matcher`) on ``pairs`` of ``dataset``.
 
@@ -60,6 +62,14 @@ def evaluate(
         pairs whose target shape it owns (:func:`~dfmjax.distributed.owner_of_targets`, so it
         computes only its targets' geodesics) and every process gets the gathered result;
         only process 0 writes ``save_maps``. Every process must call ``evaluate`` alike.
+      records_dir: keep a record of every scored pair in this folder (:mod:`dfmjax.records`) and
+        reuse the records a previous, interrupted call with the same settings left there, so
+        that a rerun resumes; the caller removes the folder once its outputs are written.
+      written: a list to which the paths of the point-map files written are appended (so that a
+        caller whose later output fails can remove them).
+
+    Raises :class:`~dfmjax.errors.DfmError` naming the pair when its functional maps are not
+    finite (the pairs scored before it keep their records).
     """
     import jax
     from tqdm import tqdm
@@ -73,7 +83,24 @@ def evaluate(
     owner = dist.owner_of_targets(names, n_parts)
     my_pairs = [i for i, (_, b) in enumerate(pairs) if owner[b] == part]
     my_shapes = [n for n in names if owner[n] == part and dataset.has_symmetry(n)]
-    my_names = sorted({n for i in my_pairs for n in pairs[i]} | set(my_shapes))
+    stages = ["raw"] + (["zoomout"] if refine else [])
+    pair_kinds = (("direct", "direct_ab"), ("symmetric", "symmetric_ab"))
+    self_kinds = (("self_symmetry", "self_a"),)
+    jobs = [(pairs[i][0], pairs[i][1], pair_kinds) for i in my_pairs] + [(n, n, self_kinds) for n in my_shapes]
+    store, done = None, {}
+    if records_dir:
+        from dfmjax.records import PairRecords, settings_digest
+
+        store = PairRecords(records_dir, settings_digest(
+            matcher.params, model=matcher.model.to_json(), k_refine=matcher.k_refine,
+            zoomout_step=matcher.zoomout_step, refine=bool(refine), geodesics=geodesics, root=dataset.root,
+            maps=bool(save_maps), stages=stages, v=1))
+        for a, b, _ in jobs:
+            rec = store.load(a, b)
+            if rec is not None and all(st in rec for st in stages):
+                done[(a, b)] = rec
+    todo = [j for j in jobs if (j[0], j[1]) not in done]
+    my_names = sorted({n for a, b, _ in todo for n in (a, b)})
     prepared, desc = {}, {}
     for n in tqdm(my_names, desc="descriptors", disable=not progress, file=sys.stderr):
         prepared[n] = matcher.prepare(dataset.mesh(n))
@@ -85,27 +112,28 @@ def evaluate(
             geo[n] = GeodesicDistances(dataset.mesh(n), mode=geodesics, workers=workers)
         return geo[n]
 
-    stages = ["raw"] + (["zoomout"] if refine else [])
-    pair_kinds = (("direct", "direct_ab"), ("symmetric", "symmetric_ab"))
-    self_kinds = (("self_symmetry", "self_a"),)
-    jobs = [(pairs[i][0], pairs[i][1], pair_kinds) for i in my_pairs] + [(n, n, self_kinds) for n in my_shapes]
-
     def match(job):
         a, b, kinds = job
         return matcher.match_prepared(prepared[a], prepared[b], which=tuple(w for _, w in kinds), refine=refine,
                                       desc_a=desc[a], desc_b=desc[b])
 
-    results = (match(j) for j in jobs) if devices is None else dist.map_over_devices(match, jobs, devices)
-    # records[j][stage][kind] = (per-landmark errors, point map or None)
-    records = []
-    bar = tqdm(zip(jobs, results), total=len(jobs), desc="pairs", disable=not progress, file=sys.stderr)
+    results = (match(j) for j in todo) if devices is None else dist.map_over_devices(match, todo, devices)
+    # done[(a, b)][stage][kind] = (per-landmark errors, point map or None)
+    bar = tqdm(zip(todo, results), total=len(jobs), initial=len(jobs) - len(todo), desc="pairs",
+               disable=not progress, file=sys.stderr)
+    if done and progress:
+        bar.write(f"resuming: {len(done)} of {len(jobs)} pairs/shapes from the records in {records_dir}",
+                  file=sys.stderr)
     for (a, b, kinds), r in bar:
         rec = {}
         for stage, maps in (("raw", r.raw), ("zoomout", r.refined)):
             if stage in stages:
                 rec[stage] = {kind: (landmark_errors(maps[w], dataset.ground_truth(a, b, kind), geo_of(b)),
                                      maps[w] if save_maps else None) for kind, w in kinds}
-        records.append(rec)
+        if store is not None:
+            store.save(a, b, rec)
+        done[(a, b)] = rec
+    records = [done[(a, b)] for a, b, _ in jobs]
     parts = dist.gather_objects((my_pairs, my_shapes, records)) if n_parts > 1 else [(my_pairs, my_shapes, records)]
     pair_rec, shape_rec = {}, {}
     for mp, ms, recs in parts:
@@ -116,6 +144,7 @@ def evaluate(
     out = {s: {"per_pair": [], "per_shape": []} for s in stages}
     lm_err = {s: {"direct": [], "symmetric": [], "self_symmetry": []} for s in stages}
     write = bool(save_maps) and (not shard_processes or jax.process_index() == 0)
+    written = [] if written is None else written
     if write:
         os.makedirs(os.path.join(save_maps, "raw"), exist_ok=True)
 
@@ -125,7 +154,8 @@ def evaluate(
             row[kind] = float(100 * e.mean())
             if write:
                 d = os.path.join(save_maps, "raw") if stage == "raw" else save_maps
-                save_point_map(os.path.join(d, f"{stem}.{kind}.txt"), p2p)
+                written.append(os.path.join(d, f"{stem}.{kind}.txt"))
+                save_point_map(written[-1], p2p)
 
     for i, (a, b) in enumerate(pairs):
         for stage in stages:
@@ -151,6 +181,43 @@ def evaluate(
         s: {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in d.items()} for s, d in lm_err.items()
     }
     return out
+
+
+def curve_paths(out: str) -> Dict[str, str]:
+    """The cumulative-curve PNGs written beside the JSON ``out``: ``<stem>.<kind>.png``."""
+    stem = os.path.splitext(out)[0]
+    return {kind: f"{stem}.{kind}.png" for kind in ("direct", "symmetric", "self_symmetry")}
+
+
+def write_results(res: Dict, out: str, title: str, written: Optional[List[str]] = None) -> List[str]:
+    """Write the curves of an :func:`evaluate` result, then its JSON (atomically), to ``out``.
+
+    When a write fails, the files of this run (``written``: e.g. the point maps, plus the
+    curves written here) are removed again, so a failed run leaves no partial output.
+    Returns the PNG paths.
+    """
+    import json
+
+    from dfmjax.cache import atomic_write_text
+    from dfmjax.viz import plot_cumulative_curves
+
+    written = [] if written is None else written
+    lm = res.pop("_landmark_errors")
+    pngs = []
+    try:
+        for kind, png in curve_paths(out).items():
+            curves = {f"{stage}": lm[stage][kind] for stage in lm if len(lm[stage][kind])}
+            if curves:
+                written.append(png)
+                pngs.append(plot_cumulative_curves(curves, png, title=f"{title}: {kind}"))
+        res["curves"] = pngs
+        atomic_write_text(out, json.dumps(res, indent=1))
+    except BaseException:
+        for p in written:
+            if os.path.isfile(p):
+                os.unlink(p)
+        raise
+    return pngs
 
 
 def make_validation_fn(cfg, dataset: ShapeDataset, k_refine: int = 0) -> Callable:

@@ -76,6 +76,18 @@ def _p2p_spec(name: str):
     }[name]
 
 
+def _check_finite(name_a: str, name_b: str, maps, refined_ok) -> None:
+    """NaN/inf in a functional map makes every point map garbage: an error naming the pair."""
+    from dfmjax.errors import DfmError
+
+    bad = [f for f, m in zip(SixMaps._fields, maps) if not bool(jnp.isfinite(m).all())]
+    bad += [f"ZoomOut-refined {n}" for n, ok in refined_ok.items() if not bool(ok)]
+    if bad:
+        what = f"shape {name_a}" if name_a == name_b else f"pair {name_a} -> {name_b}"
+        raise DfmError(f"non-finite functional maps ({what}): NaN/inf in {', '.join(bad)} (NaN network weights, "
+                       "collapsed descriptors or an unregularised solve); no point map was made from them")
+
+
 class Matcher:
     """A trained dual Siamese network ready to match shapes.
 
@@ -109,6 +121,15 @@ class Matcher:
         cfg, params, _ = load_params(path)
         return cls(cfg.model, params, **kw)
 
+    @classmethod
+    def pretrained(cls, name: str = "faust", **kw) -> "Matcher":
+        """Load a checkpoint shipped with the package (``dfmjax/pretrained/``; works after a plain
+        ``pip install``). ``name``: a registered model or alias (:func:`dfmjax.pretrained.available`;
+        ``"faust"``: the default human model). What each model expects: :data:`dfmjax.pretrained.MODELS`."""
+        from dfmjax.pretrained import checkpoint_path
+
+        return cls.from_checkpoint(checkpoint_path(name), **kw)
+
     # ---- per shape ------------------------------------------------------------------------
     def prepare(self, mesh: Mesh) -> PreparedShape:
         """Pre-process one shape (cached by content) and pad it to its bucket."""
@@ -140,7 +161,7 @@ class Matcher:
             def fn(desc_a, desc_b, evals_a, evals_b, evecs_a, evecs_b, mask_a, mask_b, mass_a, mass_b):
                 maps = six_fmaps(desc_a[0], desc_a[1], desc_b[0], desc_b[1], evals_a[:k], evals_b[:k], lam)
                 ev = {"a": (evecs_a, mask_a, mass_a), "b": (evecs_b, mask_b, mass_b)}
-                raw, refined = {}, {}
+                raw, refined, refined_ok = {}, {}, {}
                 for name in which:
                     field, src, tgt = _p2p_spec(name)
                     C = getattr(maps, field)
@@ -149,9 +170,10 @@ class Matcher:
                     raw[name] = p2p_from_fmap(C, e_src, e_tgt, mask_a=m_src)
                     if refine:
                         # mass-weighted refit, as pyFM's mesh ZoomOut
-                        _, refined[name] = zoomout(C, e_src, e_tgt, k_end=k_end, step=step, mass_b=w_tgt,
-                                                   mask_a=m_src, mask_b=m_tgt)
-                return maps, raw, refined
+                        C_end, refined[name] = zoomout(C, e_src, e_tgt, k_end=k_end, step=step, mass_b=w_tgt,
+                                                       mask_a=m_src, mask_b=m_tgt)
+                        refined_ok[name] = jnp.isfinite(C_end).all()
+                return maps, raw, (refined, refined_ok)
 
             self._pair_jit[key] = jax.jit(fn)
         return self._pair_jit[key]
@@ -165,9 +187,10 @@ class Matcher:
         desc_a = self.descriptors(a) if desc_a is None else desc_a
         desc_b = self.descriptors(b) if desc_b is None else desc_b
         refine = refine and self.k_refine > self.model.k
-        maps, raw, refined = self._pair_fn(which, refine)(
+        maps, raw, (refined, refined_ok) = self._pair_fn(which, refine)(
             desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask, a.mass, b.mass
         )
+        _check_finite(a.name, b.name, maps, refined_ok)
         n_of = {"a": a.n, "b": b.n}
 
         def cut(d):

@@ -8,8 +8,15 @@ Usage:
 Writes the JSON (keys ``raw`` and ``zoomout``, each with mean ``direct``,
 ``symmetric``, ``self_symmetry`` errors x100 and ``per_pair`` values, plus
 ``n_pairs``, ``checkpoint``, ``data_root``, ``geodesics``) and cumulative
-error-curve PNGs beside it (``<out stem>.<kind>.png``). Every input is checked
-before anything is written, so bad input leaves no partial output.
+error-curve PNGs beside it (``<out stem>.<kind>.png``). Every input (flags, output
+locations, every mesh and ground-truth file, the checkpoint and its fit to its
+config, vertex counts against the basis sizes) is checked before any work, so bad
+input is one ``error:`` line, exit status 2, and nothing written; if writing the
+outputs fails, the files this run wrote are removed again.
+
+Resuming: every scored pair is recorded in ``<out>.partial/`` as it finishes; a rerun
+of the same command after an interruption (Ctrl-C, a kill, a crash) scores only the
+pairs still missing, and the folder goes once the JSON is written.
 
 Several devices / several hosts (see dfmjax/distributed.py): the pairs are matched
 on all local devices concurrently by default (--data_parallel; --nodata_parallel
@@ -22,7 +29,6 @@ JSON, the curves and --save_maps. The output is the single-process one, bit for
 bit (only wall_time_s differs).
 """
 
-import json
 import os
 import sys
 
@@ -51,62 +57,100 @@ flags.DEFINE_integer("process_id", None, "This process's rank, 0..num_processes-
 flags.DEFINE_bool("progress", True, "Progress bars (--noprogress for logs).")
 
 
-def preflight(ds, pairs):
+def check_dataset(ds, pairs):
     """Load every mesh and ground-truth file once, so that errors surface before any output."""
     for n in sorted({n for p in pairs for n in p}):
         ds.mesh(n)
         ds.landmarks(n)
         ds.sym_landmarks(n)
+        ds.landmark_mask(n)
+        ds.landmark_mask(n, sym=True)
 
 
-def write_outputs(res, out, title):
-    from dfmjax.cache import atomic_write_text
-    from dfmjax.viz import plot_cumulative_curves
+def check_flags():
+    """Flags and output locations (cheap; nothing is read or written)."""
+    from dfmjax import preflight
+    from dfmjax.errors import DfmError
 
-    lm = res.pop("_landmark_errors")
-    stem = os.path.splitext(out)[0]
-    pngs = []
-    for kind in ("direct", "symmetric", "self_symmetry"):
-        curves = {f"{stage}": lm[stage][kind] for stage in lm if len(lm[stage][kind])}
-        if curves:
-            pngs.append(plot_cumulative_curves(curves, f"{stem}.{kind}.png", title=f"{title}: {kind}"))
-    res["curves"] = pngs
-    atomic_write_text(out, json.dumps(res, indent=1))
-    return pngs
+    for f in ("checkpoint", "data_root", "out"):
+        if not getattr(FLAGS, f):
+            raise DfmError(f"--{f} is required")
+    preflight.check_int("--k_refine", FLAGS.k_refine, 0, why="0 turns refinement off")
+    preflight.check_int("--zoomout_step", FLAGS.zoomout_step, 1)
+    preflight.check_int("--max_pairs", FLAGS.max_pairs, 0, why="0 evaluates all pairs")
+    preflight.check_int("--workers", FLAGS.workers, 1)
+    preflight.check_output_file(FLAGS.out, "--out")
+    from dfmjax.evaluation import curve_paths
+
+    for png in curve_paths(FLAGS.out).values():
+        preflight.check_output_file(png, "--out")
+    preflight.check_output_dir(FLAGS.out + ".partial", "--out")
+    if FLAGS.save_maps:
+        preflight.check_output_dir(FLAGS.save_maps, "--save_maps")
+        preflight.check_output_dir(os.path.join(FLAGS.save_maps, "raw"), "--save_maps")
 
 
 def main(argv):
+    from dfmjax import preflight
+
+    cli.start(argv, FLAGS.cache_dir)
+    check_flags()  # before JAX starts: a bad flag or output location costs nothing
     from dfmjax import distributed
 
     distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)  # before any JAX use
     import jax
 
     from dfmjax.datasets import ShapeDataset
-    from dfmjax.errors import DfmError
-    from dfmjax.evaluation import evaluate
+    from dfmjax.evaluation import evaluate, write_results
     from dfmjax.inference import Matcher
+    from dfmjax.records import PairRecords
 
-    cli.start(argv, FLAGS.cache_dir)
-    for f in ("checkpoint", "data_root", "out"):
-        if not getattr(FLAGS, f):
-            raise DfmError(f"--{f} is required")
     ds = ShapeDataset(FLAGS.data_root)
     pairs = ds.pairs(FLAGS.pairs)
+    if not pairs:  # a split of fewer than two shapes (a pairs file without pairs is refused when read)
+        raise preflight.problem("no pairs to evaluate", "--pairs", f"split {FLAGS.pairs!r} of {ds.root} has "
+                                f"{len(ds.split(FLAGS.pairs))} shape(s); a pair needs two")
     if FLAGS.max_pairs:
         pairs = pairs[: FLAGS.max_pairs]
-    preflight(ds, pairs)
-    matcher = Matcher.from_checkpoint(FLAGS.checkpoint, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step)
+    check_dataset(ds, pairs)
+    cfg, params, step = preflight.check_checkpoint(FLAGS.checkpoint)
+    k = cfg.model.k
+    if 0 < FLAGS.k_refine <= k:
+        raise preflight.problem("bad flag value", "--k_refine", f"{FLAGS.k_refine}: ZoomOut refines the model's "
+                                f"k={k} maps up to --k_refine, so it must exceed {k} (or be 0: no refinement)")
+    if FLAGS.k_refine and FLAGS.zoomout_step > FLAGS.k_refine - k:
+        raise preflight.problem("bad flag value", "--zoomout_step", f"{FLAGS.zoomout_step}: larger than the "
+                                f"whole refinement {k}->{FLAGS.k_refine}")
+    need, reason = preflight.basis_need(cfg.model, FLAGS.k_refine)
+    names = sorted({n for p in pairs for n in p})
+    preflight.check_vertex_counts([(ds.mesh_path(n), ds.mesh(n).n_vertices) for n in names], need, reason,
+                                  hint="use finer meshes" + (" or a smaller --k_refine" if FLAGS.k_refine else ""))
+    if FLAGS.k_refine and distributed.is_primary():
+        n_of = {n: ds.mesh(n).n_vertices for n in names}
+        a, b = max(pairs, key=lambda p: n_of[p[0]] * n_of[p[1]])
+        slow = preflight.slow_zoomout_warning([(n_of[a], n_of[b])] * 2, k, FLAGS.k_refine, FLAGS.zoomout_step,
+                                              f"the largest pair, {a} ({n_of[a]:,} vertices) and {b} "
+                                              f"({n_of[b]:,} vertices), alone")
+        if slow:
+            print(f"warning: {slow}", file=sys.stderr, flush=True)
+
+    matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step)
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
+    records = FLAGS.out + ".partial"  # per-pair records: a rerun after an interruption resumes from them
+    written = []
     res = evaluate(matcher, ds, pairs, geodesics=FLAGS.geodesics, refine=FLAGS.k_refine > 0,
                    save_maps=FLAGS.save_maps, workers=FLAGS.workers, devices=jax.local_devices() if dp else None,
-                   shard_processes=distributed.is_multiprocess(), progress=FLAGS.progress and distributed.is_primary())
+                   shard_processes=distributed.is_multiprocess(), progress=FLAGS.progress and distributed.is_primary(),
+                   records_dir=records, written=written)
     if not distributed.is_primary():
         return
     res["checkpoint"] = os.path.abspath(FLAGS.checkpoint)
+    res["checkpoint_step"] = step
     res["data_root"] = os.path.abspath(FLAGS.data_root)
     res["pairs"] = FLAGS.pairs
     res["command"] = " ".join(sys.argv)
-    pngs = write_outputs(res, FLAGS.out, os.path.basename(ds.root))
+    pngs = write_results(res, FLAGS.out, os.path.basename(ds.root), written)
+    PairRecords(records, "").remove()
     for stage in ("raw", "zoomout"):
         if stage in res:
             r = res[stage]

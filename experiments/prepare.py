@@ -67,38 +67,69 @@ def _geodesic_job(args):
     return name
 
 
-def main(argv):
-    from dfmjax import cache
-    from dfmjax.datasets import ShapeDataset
+def check_flags():
+    """Flags and the output location, before anything is read."""
+    from dfmjax import preflight
     from dfmjax.errors import DfmError
-    from dfmjax.parallel import map_with_progress
 
     if not FLAGS.data_root:
         raise DfmError("--data_root is required")
+    preflight.check_int("--k", FLAGS.k, 1, why="eigenpairs per shape")
+    preflight.check_int("--workers", FLAGS.workers, 1)
+    if FLAGS.perturb_out:
+        from dfmjax.perturb import KINDS
+
+        bad = [v for v in FLAGS.perturb_levels if not (v.strip().isdigit() and 1 <= int(v) <= 5)]
+        if bad or not FLAGS.perturb_levels:
+            raise preflight.problem("bad flag value", "--perturb_levels",
+                                    f"{','.join(bad) or '(empty)'}: levels are integers in 1..5")
+        unknown = [k for k in FLAGS.perturb_kinds or () if k not in KINDS]
+        if unknown:
+            raise preflight.problem("bad flag value", "--perturb_kinds",
+                                    f"unknown kind(s) {', '.join(unknown)}: expected some of {', '.join(KINDS)}")
+        if os.path.abspath(FLAGS.perturb_out) == os.path.abspath(FLAGS.data_root):
+            raise preflight.problem("bad flag value", "--perturb_out", "the perturbed copy cannot overwrite --data_root")
+        preflight.check_output_dir(FLAGS.perturb_out, "--perturb_out")
+
+
+def check_dataset(ds, k):
+    """Every mesh valid and large enough for k eigenpairs, the geodesics' split readable."""
+    from dfmjax import preflight
+
+    for n in ds.names:  # validate every mesh first: one clear error, nothing half-done
+        ds.mesh(n)
+    preflight.check_vertex_counts([(ds.mesh_path(n), ds.mesh(n).n_vertices) for n in ds.names], k, f"--k {k}",
+                                  hint="use a smaller --k")
+    return ds.split(FLAGS.geodesics) if FLAGS.geodesics != "none" else []
+
+
+def main(argv):
+    from dfmjax import cache
+    from dfmjax.datasets import ShapeDataset
+    from dfmjax.parallel import map_with_progress
+
     cli.start(argv, FLAGS.cache_dir)
+    check_flags()
     ds = ShapeDataset(FLAGS.data_root)
     if FLAGS.perturb_out:
         from dfmjax.perturb_dataset import write_perturbed_dataset
 
-        if not all(v.strip().isdigit() for v in FLAGS.perturb_levels):
-            raise DfmError("--perturb_levels must be integers in 1..5")
+        check_dataset(ds, FLAGS.k)
         root = write_perturbed_dataset(FLAGS.data_root, FLAGS.perturb_out, kinds=FLAGS.perturb_kinds or None,
                                        levels=[int(v) for v in FLAGS.perturb_levels], seed=FLAGS.perturb_seed)
         print(f"perturbed copy: {root} (train.txt: the source's training shapes and their levels 1-3)")
         ds = ShapeDataset(root)
-    for n in ds.names:  # validate every mesh first: one clear error, nothing half-done
-        ds.mesh(n)
+    geo_names = check_dataset(ds, FLAGS.k)
     t0 = time.time()
     cd = cache.cache_dir()
     map_with_progress(_basis_job, [(ds.root, n, FLAGS.k, cd) for n in ds.names], desc=f"eigenbases k={FLAGS.k}",
                       workers=FLAGS.workers)
     t1 = time.time()
     print(f"bases: {len(ds.names)} shapes in {t1 - t0:.1f} s ({60 * len(ds.names) / max(t1 - t0, 1e-9):.0f} shapes/min)")
-    if FLAGS.geodesics != "none":
-        names = ds.split(FLAGS.geodesics)
-        map_with_progress(_geodesic_job, [(ds.root, n, FLAGS.landmark_rows, cd) for n in names], desc="geodesics",
+    if geo_names:
+        map_with_progress(_geodesic_job, [(ds.root, n, FLAGS.landmark_rows, cd) for n in geo_names], desc="geodesics",
                           workers=FLAGS.workers)
-        print(f"geodesics: {len(names)} shapes in {time.time() - t1:.1f} s")
+        print(f"geodesics: {len(geo_names)} shapes in {time.time() - t1:.1f} s")
     print(f"cache: {cd}")
 
 

@@ -1,0 +1,306 @@
+"""Checks the scripts run before any work: flags, output locations, checkpoints, meshes vs the model.
+
+Every check raises :class:`~dfmjax.errors.DfmError` with one line of the form
+``<what> (<file or flag>): <why>``, which the command-line tools print as
+``error: ...`` and exit with status 2, having written nothing. The checks are
+cheap (no eigenbasis of the user's shapes, no compilation), so a mistake is
+reported in seconds instead of after the work it would have spoiled.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from dfmjax.errors import DfmError
+
+__all__ = [
+    "problem",
+    "check_int",
+    "check_output_file",
+    "check_output_dir",
+    "basis_need",
+    "check_vertex_counts",
+    "check_checkpoint",
+    "zoomout_seconds",
+    "slow_zoomout_warning",
+]
+
+
+def problem(what: str, where: str, why: str) -> DfmError:
+    """The error for one bad input: ``<what> (<where>): <why>``."""
+    return DfmError(f"{what} ({where}): {why}")
+
+
+# ---- flags -------------------------------------------------------------------------------
+def check_int(flag: str, value, lo: Optional[int] = None, hi: Optional[int] = None, why: str = "") -> None:
+    """``value`` must lie in ``[lo, hi]`` (either bound optional); ``flag`` is named ``--x``."""
+    if value is None:
+        return
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        rng = (f"must be in {lo}..{hi}" if lo is not None and hi is not None
+               else f"must be >= {lo}" if lo is not None else f"must be <= {hi}")
+        raise problem("bad flag value", flag, f"{value} {rng}" + (f" ({why})" if why else ""))
+
+
+# ---- output locations ----------------------------------------------------------------------
+def _existing_ancestor(path: str) -> str:
+    p = path
+    while not os.path.lexists(p):
+        parent = os.path.dirname(p)
+        if parent == p:
+            break
+        p = parent
+    return p
+
+
+def _probe_writable(folder: str, flag: str, target: str) -> None:
+    """Create and remove a temporary file in ``folder`` (as root, permission bits say nothing)."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".dfmjax-write-test-")
+    except OSError as e:
+        raise problem("output location not writable", flag,
+                      f"{target}: cannot create files in {folder} ({e.strerror or e})") from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def _check_creatable_dir(path: str, flag: str, target: str) -> None:
+    a = _existing_ancestor(path)
+    if not os.path.isdir(a):
+        raise problem("output location not usable", flag, f"{target}: {a} is a file, not a folder")
+    _probe_writable(a, flag, target)
+
+
+def check_output_file(path: Optional[str], flag: str) -> None:
+    """``path`` can be written as a file: not a folder, and its folder exists or can be created
+    in a writable place. Nothing is created."""
+    if not path:
+        return
+    p = os.path.abspath(path)
+    if os.path.isdir(p) or path.endswith(os.sep):
+        raise problem("output is a folder", flag, f"{path} is a directory; give a file name")
+    if os.path.lexists(p) and not os.path.isfile(p):
+        raise problem("output not a regular file", flag, f"{path} exists and is not a regular file")
+    _check_creatable_dir(os.path.dirname(p), flag, path)
+
+
+def check_output_dir(path: Optional[str], flag: str) -> None:
+    """``path`` is a writable folder or can be created as one. Nothing is created."""
+    if not path:
+        return
+    p = os.path.abspath(path)
+    if os.path.lexists(p) and not os.path.isdir(p):
+        raise problem("output folder is a file", flag, f"{path} exists and is not a directory")
+    _check_creatable_dir(p, flag, path)
+
+
+# ---- meshes against the model ---------------------------------------------------------------
+def basis_need(model, k_refine: int = 0) -> Tuple[int, str]:
+    """Eigenpairs a matcher computes per shape (so the least vertex count) and what asks for them."""
+    from dfmjax.batching import basis_size
+
+    k_eig = int(getattr(model.backbone_config(), "k_eig", 0) or 0)
+    parts = [f"the model's k={model.k}"] + ([f"the backbone's k_eig={k_eig}"] if k_eig else [])
+    if k_refine:
+        parts.append(f"--k_refine {k_refine}")
+    return basis_size(model, int(k_refine)), ", ".join(parts)
+
+
+def check_vertex_counts(meshes: Iterable[Tuple[str, int]], need: int, reason: str, hint: str = "") -> None:
+    """Every ``(file, n_vertices)`` must have at least ``need`` vertices (one eigenpair a vertex)."""
+    for where, n in meshes:
+        if n < need:
+            raise problem("mesh too small for the requested basis", where,
+                          f"{n} vertices, at least {need} needed (one per eigenpair: {reason})"
+                          + (f"; {hint}" if hint else ""))
+
+
+# ---- checkpoints --------------------------------------------------------------------------
+_COMMITTED = "Checkpoint commit was successful to "
+
+
+def _steps(ckpt_dir: str) -> List[int]:
+    if not os.path.isdir(ckpt_dir):
+        return []
+    return sorted(int(d) for d in os.listdir(ckpt_dir) if d.isdigit() and os.path.isdir(os.path.join(ckpt_dir, d)))
+
+
+def _resolve(path: str, flag: str) -> Tuple[str, str, int]:
+    """``(workdir, step folder, step)`` of a workdir (latest step) or a ``checkpoints/<step>`` path."""
+    p = os.path.abspath(path)
+    if not os.path.exists(p):
+        parent = os.path.dirname(p)
+        if os.path.basename(parent) == "checkpoints" and os.path.basename(p).isdigit() and os.path.isdir(parent):
+            have = _steps(parent)
+            raise problem("checkpoint step missing", flag, f"{path}: no step {os.path.basename(p)}; the run holds "
+                          + (f"steps {', '.join(map(str, have))}" if have else "no committed step"))
+        raise problem("checkpoint not found", flag, f"{path}: no such folder")
+    if not os.path.isdir(p):
+        raise problem("not a checkpoint", flag, f"{path} is a file; pass the training workdir")
+    if (os.path.basename(os.path.dirname(p)) == "checkpoints" and os.path.basename(p).isdigit()
+            and not os.path.isfile(os.path.join(p, "config.json"))):
+        return os.path.dirname(os.path.dirname(p)), p, int(os.path.basename(p))
+    if not os.path.isfile(os.path.join(p, "config.json")):
+        raise problem("not a dfmjax checkpoint", flag, f"{path}: no config.json (pass the training workdir)")
+    have = _steps(os.path.join(p, "checkpoints"))
+    if not have:
+        raise problem("no checkpoint yet", flag, f"{path}: the workdir holds no committed checkpoint step")
+    return p, os.path.join(p, "checkpoints", str(have[-1])), have[-1]
+
+
+def _check_markers(step_dir: str, step: int, flag: str) -> None:
+    """orbax's commit markers: ``_CHECKPOINT_METADATA`` with a commit time, complete
+    ``commit_success.txt`` files, and the ``default`` item folder."""
+    meta = os.path.join(step_dir, "_CHECKPOINT_METADATA")
+    try:
+        with open(meta) as f:
+            ok = "commit_timestamp_nsecs" in json.load(f)
+    except (OSError, ValueError):
+        ok = False
+    if not ok:
+        raise problem("checkpoint not committed", meta, "missing or incomplete commit metadata (the write was "
+                      "interrupted or the file damaged); use another step or retrain")
+    if not os.path.isdir(os.path.join(step_dir, "default")):
+        raise problem("corrupt checkpoint", step_dir, "no 'default' item folder")
+    for sub, tail in (("", re.compile(rf"/{step}$")), ("default", re.compile(r"/default$"))):
+        marker = os.path.join(step_dir, sub, "commit_success.txt")
+        if not os.path.exists(marker):
+            continue
+        with open(marker, errors="replace") as f:
+            text = f.read().strip()
+        if not (text.startswith(_COMMITTED) and tail.search(text)):
+            raise problem("checkpoint not committed", marker, "the commit marker is cut short or damaged (the write "
+                          "was interrupted); use another step or retrain")
+
+
+def _probe_mesh(n_min: int):
+    """An icosphere (10 * 4^s + 2 vertices) with at least ``n_min + 2`` vertices."""
+    from dfmjax.mesh import Mesh
+
+    t = (1 + 5 ** 0.5) / 2
+    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
+                  [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float)
+    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
+                  [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5],
+                  [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]])
+    while len(v) < n_min + 2:  # split every edge at its midpoint
+        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        uniq, inv = np.unique(e, axis=0, return_inverse=True)
+        mid = len(v) + inv.reshape(3, -1).T  # (m, 3): midpoints of edges 01, 12, 20
+        v = np.concatenate([v, 0.5 * (v[uniq[:, 0]] + v[uniq[:, 1]])])
+        a, b, c = f.T
+        ab, bc, ca = mid.T
+        f = np.concatenate([np.stack(x, 1) for x in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    return Mesh(v / np.linalg.norm(v, axis=1, keepdims=True), f, "probe")
+
+
+def expected_param_shapes(model) -> Dict[str, Tuple[int, ...]]:
+    """``path -> shape`` of every parameter the config's network has (abstract init, no training
+    data; the pre-processing of a small probe sphere goes to a throw-away cache)."""
+    import jax
+
+    from dfmjax import cache
+    from dfmjax.inference import Matcher
+    from dfmjax.model import init_params
+
+    need, _ = basis_need(model)
+    previous = cache.cache_dir()
+    with tempfile.TemporaryDirectory(prefix="dfmjax-probe-") as tmp:
+        cache.set_cache_dir(tmp)
+        try:
+            rec = Matcher(model, None, k_refine=0, use_cache=False).prepare(_probe_mesh(need)).record
+        finally:
+            cache.set_cache_dir(previous)
+    abstract = jax.eval_shape(lambda r: init_params(jax.random.PRNGKey(0), model, r), rec)
+    return _shapes(abstract)
+
+
+def _shapes(tree) -> Dict[str, Tuple[int, ...]]:
+    import jax
+
+    flat = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {"/".join(str(getattr(k, "key", k)) for k in path): tuple(np.shape(v)) for path, v in flat}
+
+
+def check_checkpoint(path: str, flag: str = "--checkpoint"):
+    """Load a checkpoint after checking it: it exists, the step exists and is committed, it
+    restores, every parameter has the shape its config's network needs, none is NaN/inf.
+
+    Returns ``(TrainConfig, params, step)``.
+    """
+    if not path:
+        raise problem("missing flag", flag, "a training workdir is required")
+    workdir, step_dir, step = _resolve(path, flag)
+    _check_markers(step_dir, step, flag)
+    from dfmjax.train import load_params
+
+    try:
+        cfg, params, got = load_params(step_dir)
+    except DfmError as e:
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        if "cannot restore" in msg:
+            raise problem("corrupt checkpoint", step_dir, "orbax cannot restore it: " + msg.split("(", 1)[-1][:300]
+                          + ("" if msg.endswith(")") else " ...")) from None
+        raise
+    try:
+        want = expected_param_shapes(cfg.model)
+    except DfmError as e:
+        raise problem("checkpoint config unusable", os.path.join(workdir, "config.json"), str(e)) from None
+    have = _shapes(params)
+    missing = sorted(set(want) - set(have))
+    extra = sorted(set(have) - set(want))
+    wrong = sorted(k for k in set(want) & set(have) if want[k] != have[k])
+    if missing or extra or wrong:
+        if wrong:
+            eg = f"{wrong[0]} is {have[wrong[0]]} in the checkpoint, {want[wrong[0]]} for the config"
+        elif missing:
+            eg = f"{missing[0]} is missing"
+        else:
+            eg = f"{extra[0]} is not in the config's network"
+        m = cfg.model
+        raise problem("checkpoint does not fit its config", step_dir,
+                      f"{len(wrong)} parameters of another shape, {len(missing)} missing, {len(extra)} unexpected "
+                      f"(e.g. {eg}; config: backbone {m.backbone}, {dict(m.backbone_cfg)}, k={m.k})")
+    import jax
+
+    bad = [p for p, v in zip(_shapes(params), jax.tree_util.tree_leaves(params)) if not np.isfinite(np.asarray(v)).all()]
+    if bad:
+        raise problem("checkpoint holds NaN/inf weights", step_dir,
+                      f"{len(bad)} parameter arrays are not finite (first: {bad[0]}); the run diverged")
+    return cfg, params, got
+
+
+# ---- cost estimates -----------------------------------------------------------------------
+# ZoomOut's measured throughput on this project's 2-core CPU (benchmarks/results/zoomout.json:
+# nominal zoomout_flops over wall time, median of 20 FAUST_r pairs): 138 GFLOP/s.
+ZOOMOUT_FLOPS_PER_S = 1.38e11
+
+
+def zoomout_seconds(sizes: Sequence[Tuple[int, int]], k: int, k_end: int, step: int) -> float:
+    """Estimated ZoomOut time of point maps between shapes of ``(n_src, n_tgt)`` vertices."""
+    from dfmjax.zoomout import zoomout_flops
+
+    if k_end <= k:
+        return 0.0
+    return sum(zoomout_flops(a, b, k, k, k_end, step) for a, b in sizes) / ZOOMOUT_FLOPS_PER_S
+
+
+def _fmt_time(s: float) -> str:
+    return f"{s / 3600:.1f} h" if s >= 3600 else f"{s / 60:.0f} min" if s >= 60 else f"{s:.0f} s"
+
+
+def slow_zoomout_warning(sizes: Sequence[Tuple[int, int]], k: int, k_end: int, step: int, what: str,
+                         threshold_s: float = 120.0) -> Optional[str]:
+    """A warning line when ZoomOut of these maps is estimated above ``threshold_s``, else None."""
+    t = zoomout_seconds(sizes, k, k_end, step)
+    if t < threshold_s:
+        return None
+    return (f"ZoomOut {k}->{k_end} (step {step}) on {what} will take about {_fmt_time(t)} on a 2-core CPU "
+            f"(estimate: dfmjax.zoomout.zoomout_flops at the measured {ZOOMOUT_FLOPS_PER_S / 1e9:.0f} GFLOP/s); "
+            "there is no progress output while it runs; --k_refine 0 gives the raw maps in seconds")
