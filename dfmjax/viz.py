@@ -1,4 +1,4 @@
-"""Figures: cumulative error curves and colour-transfer renderings (matplotlib, PNG)."""
+"""Figures: cumulative error curves and colour-transfer renderings (matplotlib, PNG); coloured PLY meshes."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 
 from dfmjax.metrics import DEFAULT_THRESHOLDS, cumulative_curve
 
-__all__ = ["plot_cumulative_curves", "vertex_colors", "plot_color_transfer"]
+__all__ = ["plot_cumulative_curves", "vertex_colors", "plot_color_transfer", "write_ply"]
 
 
 def _plt():
@@ -98,4 +98,49 @@ def plot_color_transfer(path: str, panels: Sequence[tuple], up_axis: int = 1, bo
         _draw(ax, mesh, colors, title, up_axis)
     _save(fig, path)
     plt.close(fig)
+    return path
+
+
+def write_ply(path: str, vertices: np.ndarray, faces: np.ndarray, colors: Optional[np.ndarray] = None,
+              comment: str = "") -> str:
+    """Write a triangle mesh as a binary little-endian PLY with per-vertex RGB colours (atomically).
+
+    MeshLab, Blender, trimesh and Open3D read it (``vertex``: float x, y, z and uchar red, green,
+    blue; ``face``: ``list uchar int vertex_indices``).
+
+    Args:
+      vertices: ``(n, 3)`` positions (written as float32).
+      faces: ``(m, 3)`` 0-based vertex indices.
+      colors: ``(n, 3)`` RGB, floats in [0, 1] (clipped) or uint8 in [0, 255]; None: no colour.
+      comment: one header comment line (no newlines).
+    """
+    from dfmjax.cache import atomic_write_bytes
+
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"write_ply: vertices {v.shape} and faces {f.shape} must be (n, 3) and (m, 3)")
+    if len(f) and (f.min() < 0 or f.max() >= len(v)):
+        raise ValueError("write_ply: face index out of range")
+    vdt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    props = ["property float x", "property float y", "property float z"]
+    if colors is not None:
+        c = np.asarray(colors)
+        if c.shape != v.shape:
+            raise ValueError(f"write_ply: colors {c.shape} must match vertices {v.shape}")
+        if c.dtype != np.uint8:
+            c = np.round(np.clip(np.asarray(c, np.float64), 0.0, 1.0) * 255).astype(np.uint8)
+        vdt += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+        props += ["property uchar red", "property uchar green", "property uchar blue"]
+    vert = np.empty(len(v), dtype=vdt)
+    vert["x"], vert["y"], vert["z"] = v[:, 0], v[:, 1], v[:, 2]
+    if colors is not None:
+        vert["red"], vert["green"], vert["blue"] = c[:, 0], c[:, 1], c[:, 2]
+    face = np.empty(len(f), dtype=[("n", "u1"), ("idx", "<i4", (3,))])
+    face["n"], face["idx"] = 3, f
+    header = ["ply", "format binary_little_endian 1.0"]
+    header += [f"comment {comment}"] if comment and "\n" not in comment else []
+    header += [f"element vertex {len(v)}", *props, f"element face {len(f)}",
+               "property list uchar int vertex_indices", "end_header"]
+    atomic_write_bytes(path, ("\n".join(header) + "\n").encode("ascii") + vert.tobytes() + face.tobytes())
     return path

@@ -1,14 +1,21 @@
-r"""Match two meshes with a trained model: point maps as text and a colour-transfer PNG.
+r"""Match two meshes with a trained model: point maps as text, a colour-transfer PNG and coloured PLY meshes.
 
 Usage:
   python experiments/match.py --checkpoint benchmarks/checkpoints/faust \
       --source a.off --target b.off --out_dir matches/
 
-Writes ``<a>__<b>.direct.txt`` and ``<a>__<b>.symmetric.txt`` (for every
+The same command is installed as ``dfmjax-match``; ``--checkpoint`` defaults to the shipped model
+``faust`` (dfmjax/pretrained/). Outputs, the checks made before any work and the flags:
+dfmjax/cli_match.py. Writes ``<a>__<b>.direct.txt`` and ``<a>__<b>.symmetric.txt`` (for every
 vertex of a, a 0-based vertex of b; ZoomOut-refined, unrefined under raw/),
-``<a>.self_symmetry.txt`` and ``<b>.self_symmetry.txt``, and
-``<a>__<b>.png``: b coloured by position, a coloured through the direct and the
-symmetric map, and each shape coloured through its own symmetry.
+``<a>.self_symmetry.txt`` and ``<b>.self_symmetry.txt``, ``<a>__<b>.png``, and the colour transfer
+as PLY meshes (``<a>.ply``, ``<a>__<b>.direct.ply``, ``<a>__<b>.symmetric.ply``,
+``<a>.self_symmetry.ply``, ``<b>.ply``, ``<b>.self_symmetry.ply``). When both files have the same
+name (``x/a.off`` and ``y/a.off``), the stems are ``a.source`` and ``a.target``.
+
+Every input (flags, the output folder, both meshes, the checkpoint and its fit to
+its config, the meshes' vertex counts against the basis sizes) is checked before
+any work, so bad input is one ``error:`` line, exit status 2, and nothing written.
 """
 
 import os
@@ -16,54 +23,10 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from absl import flags
+from dfmjax import cli, cli_match
+from dfmjax.cli_match import main, output_stems  # noqa: F401 (the command's logic lives in the library)
 
-from dfmjax import cli
-
-FLAGS = flags.FLAGS
-flags.DEFINE_string("checkpoint", None, "Training workdir or its checkpoints/<step> folder. Required.")
-flags.DEFINE_string("source", None, "Source mesh a (.off/.ply/.obj). Required.")
-flags.DEFINE_string("target", None, "Target mesh b. Required.")
-flags.DEFINE_string("out_dir", "matches", "Output folder.")
-flags.DEFINE_integer("k_refine", 100, "ZoomOut's final basis size (0: no refinement).")
-flags.DEFINE_integer("up_axis", 1, "Vertical axis of the meshes, for the figure (FAUST_r: 1 = y).")
-
-
-def main(argv):
-    from dfmjax.errors import DfmError
-    from dfmjax.evaluation import save_point_map
-    from dfmjax.inference import Matcher
-    from dfmjax.mesh import load_mesh
-    from dfmjax.viz import plot_color_transfer, vertex_colors
-
-    cli.start(argv)
-    for f in ("checkpoint", "source", "target"):
-        if not getattr(FLAGS, f):
-            raise DfmError(f"--{f} is required")
-    a, b = load_mesh(FLAGS.source), load_mesh(FLAGS.target)
-    matcher = Matcher.from_checkpoint(FLAGS.checkpoint, k_refine=FLAGS.k_refine)
-    r = matcher.match(a, b)
-    maps = r.refined if r.refined else r.raw
-    os.makedirs(os.path.join(FLAGS.out_dir, "raw"), exist_ok=True)
-    for stage, d in (("raw", r.raw), ("refined", r.refined)):
-        if not d:
-            continue
-        folder = os.path.join(FLAGS.out_dir, "raw") if stage == "raw" else FLAGS.out_dir
-        save_point_map(os.path.join(folder, f"{a.name}__{b.name}.direct.txt"), d["direct_ab"])
-        save_point_map(os.path.join(folder, f"{a.name}__{b.name}.symmetric.txt"), d["symmetric_ab"])
-        save_point_map(os.path.join(folder, f"{a.name}.self_symmetry.txt"), d["self_a"])
-        save_point_map(os.path.join(folder, f"{b.name}.self_symmetry.txt"), d["self_b"])
-    cb, ca = vertex_colors(b.vertices), vertex_colors(a.vertices)
-    png = os.path.join(FLAGS.out_dir, f"{a.name}__{b.name}.png")
-    plot_color_transfer(png, [
-        (b, cb, f"{b.name} (target)"),
-        (a, cb[maps["direct_ab"]], f"{a.name}: direct"),
-        (a, cb[maps["symmetric_ab"]], f"{a.name}: symmetric"),
-        (a, ca[maps["self_a"]], f"{a.name}: self-symmetry"),
-        (b, cb[maps["self_b"]], f"{b.name}: self-symmetry"),
-    ], up_axis=FLAGS.up_axis)
-    print(f"wrote point maps to {FLAGS.out_dir}/ and {png}")
-
+cli_match.define_flags()
 
 if __name__ == "__main__":
     cli.run(main)

@@ -1,0 +1,69 @@
+"""Checkpoints shipped inside the package (``pip install`` is enough: no clone, no download).
+
+Each registered model is a training workdir (``config.json`` + ``checkpoints/<step>/``) stored as
+package data in ``dfmjax/pretrained/<folder>/``; :func:`checkpoint_path` returns that folder, which
+:meth:`dfmjax.inference.Matcher.from_checkpoint` (and every script's ``--checkpoint``) reads.
+``dfmjax.inference.Matcher.pretrained(name)`` does both. What each model expects as input:
+:data:`MODELS` and ``dfmjax/pretrained/README.md``.
+
+Names: the registered models (:data:`MODELS`) and aliases (:data:`ALIASES`); ``"faust"`` is the
+default model for human shapes and may be re-pointed at a newer model without breaking callers.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Dict, List
+
+from dfmjax.errors import DfmError
+
+__all__ = ["MODELS", "ALIASES", "DEFAULT", "resolve", "checkpoint_path", "available", "describe"]
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+
+# name -> folder (under dfmjax/pretrained/), the training data, and what a user must feed it
+MODELS: Dict[str, Dict[str, str]] = {
+    "faust_xyz": {
+        "folder": "faust_xyz",
+        "trained_on": "FAUST_r train split (tr_reg_000-079), 2,000 steps (benchmarks/checkpoints/faust)",
+        "inputs": ("xyz coordinates (DiffusionNet CPU preset, k = 30): human meshes in FAUST_r's frame "
+                   "(upright, y up, x lateral); any scale, position and vertex count (shapes are scaled to unit "
+                   "area and centred); not invariant to rotations off the vertical axis"),
+    },
+}
+
+# alias -> registered name
+ALIASES: Dict[str, str] = {"faust": "faust_xyz"}
+
+DEFAULT = "faust"
+
+
+def resolve(name: str) -> str:
+    """The registered model a name or alias stands for (raises :class:`DfmError` for an unknown name)."""
+    seen = []
+    while name in ALIASES and name not in seen:
+        seen.append(name)
+        name = ALIASES[name]
+    if name not in MODELS:
+        raise DfmError(f"unknown pretrained model {seen[0] if seen else name!r}; available: {', '.join(available())}")
+    return name
+
+
+def checkpoint_path(name: str = DEFAULT) -> str:
+    """The folder of a shipped checkpoint (a training workdir), for ``Matcher.from_checkpoint``."""
+    folder = os.path.join(_HERE, MODELS[resolve(name)]["folder"])
+    if not os.path.isfile(os.path.join(folder, "config.json")) or not os.path.isdir(os.path.join(folder, "checkpoints")):
+        raise DfmError(f"pretrained model {name!r}: {folder} is missing its files (package data not installed?)")
+    return folder
+
+
+def available() -> List[str]:
+    """Every accepted name: registered models and aliases, sorted."""
+    return sorted(set(MODELS) | set(ALIASES))
+
+
+def describe(name: str = DEFAULT) -> str:
+    """One line: the model a name resolves to and the inputs it expects."""
+    real = resolve(name)
+    alias = f"{name} -> " if real != name else ""
+    return f"{alias}{real}: {MODELS[real]['inputs']}"
