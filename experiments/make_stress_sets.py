@@ -1,6 +1,7 @@
 r"""Write the stress sets of issue #18: a dataset's test shapes rotated, scaled and moved, re-wound, resampled.
 
-Usage (from the repository root; ~2 min on 2 cores, almost all of it resampling; deterministic by --seed):
+Usage (from the repository root; 3 min here with one worker on a loaded 2-core machine, nearly all of it
+resampling; deterministic by --seed):
   python experiments/make_stress_sets.py --data_root ../shared/data/FAUST_r --out runs/stress --seed 0 --workers 2
 
 writes runs/stress/faust_so3, faust_rigid_scale, faust_flipped and faust_resampled, each a dataset root
