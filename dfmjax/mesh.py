@@ -221,14 +221,18 @@ def vertex_fans(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     m = len(f)
     corner_v = f.ravel()  # corner c = 3 * face + j sits at vertex f[face, j]
     nxt, prv = f[:, [1, 2, 0]].ravel(), f[:, [2, 0, 1]].ravel()
-    # each corner touches its two edges at the vertex; corners sharing such an edge are joined
+    # each corner touches two edges at its vertex; corners touching the same edge at the same
+    # vertex (the wedge key v * n + x) are neighbours in their fan
     wedge = np.concatenate([corner_v * n_vertices + nxt, corner_v * n_vertices + prv])
-    keys, key_id = np.unique(wedge, return_inverse=True)
     corners = np.tile(np.arange(3 * m), 2)
-    g = sp.coo_matrix((np.ones(len(corners)), (corners, 3 * m + key_id.ravel())), shape=(3 * m + len(keys),) * 2)
-    _, label = sp.csgraph.connected_components(g, directed=False)
-    fan = np.unique(np.stack([corner_v, label[: 3 * m]], axis=1), axis=0)
-    return np.bincount(fan[:, 0], minlength=n_vertices)
+    order = np.argsort(wedge, kind="stable")
+    same = wedge[order[1:]] == wedge[order[:-1]]
+    a, b = corners[order[:-1]][same], corners[order[1:]][same]
+    g = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(3 * m, 3 * m))
+    n_comp, label = sp.csgraph.connected_components(g, directed=False)
+    comp_vertex = np.zeros(n_comp, np.int64)
+    comp_vertex[label] = corner_v  # every fan lies around one vertex
+    return np.bincount(comp_vertex, minlength=n_vertices)
 
 
 def connected_components(mesh: Mesh) -> int:
@@ -329,6 +333,28 @@ def validate_mesh(mesh: Mesh, source: Optional[str] = None, area_tol: float = 1e
     return mesh
 
 
+def _fast_block(lines, width: int, dtype) -> Optional[np.ndarray]:
+    """``(len(lines), width)`` values when every line holds exactly ``width`` numbers, else None
+    (the caller then parses line by line, for the exact message). Vectorised: a 200k-vertex
+    file reads in a fraction of a second."""
+    if not lines:
+        return np.zeros((0, width), dtype)
+    text = "\n".join(lines)
+    b = np.frombuffer(text.encode(), np.uint8)
+    ws = (b == 32) | (b == 9) | (b == 10) | (b == 13)
+    start = ~ws & np.concatenate([[True], ws[:-1]])
+    per_line = np.bincount(np.cumsum(b == 10)[start], minlength=len(lines))
+    if len(per_line) != len(lines) or (per_line != width).any():
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # older numpy: a non-numeric token ends parsing early (size check)
+            vals = np.fromstring(text, dtype=dtype, sep=" ")
+    except ValueError:  # a non-numeric token
+        return None
+    return vals.reshape(-1, width) if vals.size == width * len(lines) else None
+
+
 def _read_off(path: str):
     """Parse an OFF file (triangles only) exactly as stored.
 
@@ -342,7 +368,8 @@ def _read_off(path: str):
             text = f.read()
     except (OSError, UnicodeDecodeError) as e:
         raise MeshError(f"{path}: cannot be read ({e})") from None
-    lines = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
+    lines = text.splitlines()
+    lines = [ln.split("#", 1)[0].strip() for ln in lines] if "#" in text else [ln.strip() for ln in lines]
     tokens = [ln for ln in lines if ln]
 
     def bad(why):
@@ -373,16 +400,24 @@ def _read_off(path: str):
     if not text.rstrip(" \t").endswith(("\n", "\r")):
         raise bad("the file does not end with a newline after its last face: it looks cut short (re-export it; "
                   "if it is complete, add the final newline)")
-    vert_rows = [ln.split() for ln in body[:nv]]
-    short = [i for i, r in enumerate(vert_rows) if len(r) < 3]
-    if short:
-        raise bad(f"vertex {short[0]} has {len(vert_rows[short[0]])} of 3 coordinates")
+    vertices = _fast_block(body[:nv], 3, np.float64)
+    if vertices is None:  # colours after the coordinates, or a malformed line: line by line
+        vert_rows = [ln.split() for ln in body[:nv]]
+        short = [i for i, r in enumerate(vert_rows) if len(r) < 3]
+        if short:
+            raise bad(f"vertex {short[0]} has {len(vert_rows[short[0]])} of 3 coordinates")
+        try:
+            vertices = np.array([r[:3] for r in vert_rows], dtype=np.float64).reshape(nv, 3)
+        except ValueError as e:
+            raise bad(f"non-numeric coordinate ({e})") from None
+    faces = _fast_block(body[nv:], 4, np.float64)
+    if faces is not None and (faces[:, 0] == 3).all() and (faces == np.round(faces)).all():
+        return vertices, faces[:, 1:].astype(np.int64)
     face_rows = [ln.split() for ln in body[nv:]]
     try:
-        vertices = np.array([r[:3] for r in vert_rows], dtype=np.float64).reshape(nv, 3)
         counts = np.array([r[0] for r in face_rows], dtype=np.int64)
     except ValueError as e:
-        raise bad(f"non-numeric value ({e})") from None
+        raise bad(f"non-integer vertex count of a face ({e})") from None
     if (counts != 3).any():
         i = int(np.argmax(counts != 3))
         raise bad(f"only triangle faces are supported (face {i} has {counts[i]} vertices)")
