@@ -24,7 +24,7 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from dfmjax import cli, cli_match
-from dfmjax.cli_match import main, output_stems  # noqa: F401 (the command's logic lives in the library)
+from dfmjax.cli_match import main  # the command's logic lives in the library
 
 cli_match.define_flags()
 
