@@ -80,11 +80,19 @@ def main(argv):
         (ds.mesh(a), cb[r.refined["symmetric_ab"]], "symmetric"),
         (ds.mesh(a), ca[r.refined["self_a"]], "self-symmetry"),
     ]))
+    from dfmjax.reporting import code_key
+
     summary = {"untrained_raw": {k: res0["raw"][k] for k in ("direct", "symmetric", "self_symmetry")},
                "raw": {k: res["raw"][k] for k in ("direct", "symmetric", "self_symmetry")},
                "zoomout": {k: res["zoomout"][k] for k in ("direct", "symmetric", "self_symmetry")},
                "n_pairs": len(pairs), "steps": cfg.steps, "geodesics": res["geodesics"],
-               "wall_time_s": time.time() - t0}
+               "wall_time_s": time.time() - t0,
+               # the per-pair / per-shape records every number above is the mean of
+               # (benchmarks/reproduce.py --from_committed re-renders the table from them)
+               "records": {"untrained": res0, "trained": res},
+               "n_train": FLAGS.n_train, "n_test": FLAGS.n_test, "seed": FLAGS.seed, "k_refine": FLAGS.k_refine,
+               "generator_version": synthetic.GENERATOR_VERSION, "code_key": code_key(),
+               "command": " ".join(["python"] + sys.argv)}
     atomic_write_text(os.path.join(out_dir, "demo.json"), json.dumps(summary, indent=1))
     print("[4/4] errors on held-out generated shapes (x100, exact geodesics):")
     print(f"  {'':18s} {'direct':>8s} {'symmetric':>10s} {'self-symm':>10s}")

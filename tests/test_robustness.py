@@ -164,13 +164,10 @@ def test_script_rejects_bad_split_in_one_line():
     assert "horse99" in p.stderr.strip().splitlines()[-1]
 
 
-def test_script_aggregates_and_tabulates_per_group():
-    """The robustness table's numbers are means of the per-pair records, per group, kind, level and target."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("robustness_script", os.path.join(REPO, "experiments", "robustness.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def test_aggregates_and_tabulates_per_group():
+    """The robustness table's numbers are means of the per-pair records, per group, kind, level and target
+    (dfmjax.robustness, which the script only calls)."""
+    from dfmjax.robustness import robustness_aggregate
 
     def rec(target, base, kind, level, d, s, group):
         return dict(source="h0", target=target, group=group, base=base, kind=kind, level=level,
@@ -179,7 +176,7 @@ def test_script_aggregates_and_tabulates_per_group():
     recs = [rec("h1", "h1", "clean", None, 2.0, 3.0, "clean"), rec("h2", "h2", "clean", None, 4.0, 5.0, "clean"),
             rec("h1__noise_1", "h1", "noise", 1, 6.0, 7.0, "perturbed"),
             rec("h2__noise_2", "h2", "noise", 2, 10.0, 11.0, "perturbed")]
-    res = mod._aggregate(recs, ["raw", "zoomout"], ["noise"], [1, 2])
+    res = robustness_aggregate(recs, ["raw", "zoomout"], ["noise"], [1, 2])
     assert res["clean"]["raw"] == {"direct": 3.0, "symmetric": 4.0} and res["clean"]["n_pairs"] == 2
     assert res["perturbed"]["zoomout"]["direct"] == 4.0
     assert res["per_kind_level"]["noise"]["2"]["raw"]["symmetric"] == 11.0

@@ -1,0 +1,514 @@
+"""Result tables from per-pair records: aggregation, "target met", Markdown, cache keys.
+
+Every committed table of the project is a pure function of committed per-pair
+records (docs/method.md §5); the benchmark and experiment scripts compute the
+records and call this module to aggregate and render them, and
+``benchmarks/reproduce.py --from_committed`` re-renders every table from the
+committed records alone. Nothing here runs a model or computes a geodesic.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from dfmjax.robustness import robustness_aggregate, robustness_markdown
+
+__all__ = [
+    "code_key",
+    "mean",
+    "subset",
+    "COLUMNS",
+    "TARGETS",
+    "PAPER_ROWS",
+    "learned_row",
+    "baseline_rows",
+    "target_met",
+    "target_summary",
+    "reproduce_table",
+    "reproduce_markdown",
+    "demo_table",
+    "demo_markdown",
+    "render_committed",
+]
+
+
+def code_key(package_dir: Optional[str] = None) -> str:
+    """A digest of every source file of the library (``dfmjax/**/*.py``: names and bytes).
+
+    Result caches of the benchmark scripts are keyed by it, so that a change anywhere in
+    the library (a backbone, the spectral code, the batching, ...) invalidates them.
+    """
+    if package_dir is None:
+        package_dir = os.path.dirname(os.path.abspath(__file__))
+    h = hashlib.sha256()
+    for root, dirs, files in os.walk(package_dir):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for name in sorted(files):
+            if name.endswith(".py"):
+                path = os.path.join(root, name)
+                h.update(os.path.relpath(path, package_dir).replace(os.sep, "/").encode() + b"\0")
+                with open(path, "rb") as f:
+                    h.update(f.read())
+                h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+def mean(values: Iterable[Optional[float]]) -> Optional[float]:
+    """The mean of the values that are not None (None when there are none)."""
+    vals = [float(v) for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def subset(items: Sequence, n: int) -> list:
+    """``n`` evenly spaced items of ``items`` (all when ``n < 0`` or ``n >= len``, none when 0)."""
+    items = list(items)
+    if n < 0 or n >= len(items):
+        return items
+    if n == 0:
+        return []
+    idx = np.unique(np.round(np.linspace(0, len(items) - 1, n)).astype(int))
+    return [items[i] for i in idx]
+
+
+def _fmt(v: Optional[float]) -> str:
+    return "–" if v is None else f"{v:.2f}" if v < 10 else f"{v:.1f}"
+
+
+NO_RECORD = "no per-pair record"
+
+# ---------------------------------------------------------------------------------------------
+# The FAUST_r reproduce table (benchmarks/reproduce.py)
+# ---------------------------------------------------------------------------------------------
+
+#: Paper numbers (x100, FAUST_r; docs/method.md §4). For refinement methods other than ZoomOut
+#: the number sits in the column of the method's final (refined) map; see each row's note.
+PAPER_ROWS = {
+    "Ours (paper)": dict(direct_raw=3.1, direct_zoomout=1.9, symmetric_zoomout=3.0, self_symmetry_zoomout=2.6,
+                         note="Tables 1-3"),
+    "GeomFmap (paper)": dict(direct_raw=3.2, direct_zoomout=1.9, note="Table 1"),
+    "BCICP (paper)": dict(direct_zoomout=7.4, symmetric_zoomout=19.0, self_symmetry_zoomout=4.4,
+                          note="Tables 1-3; refined by BCICP itself, not ZoomOut"),
+    "ZoomOut (paper)": dict(direct_zoomout=23.0, note="Table 1; axiomatic ZoomOut from a descriptor map"),
+    "MapTree (paper)": dict(symmetric_zoomout=11.0, self_symmetry_zoomout=3.7, note="Tables 2-3; MapTree's own maps"),
+    "GIS (paper)": dict(self_symmetry_zoomout=7.3, note="Table 3"),
+}
+COLUMNS = ("direct_raw", "direct_zoomout", "symmetric_zoomout", "self_symmetry_zoomout")
+EXTRA_COLUMNS = ("symmetric_raw", "self_symmetry_raw")
+#: column -> (stage, kind) of an evaluation record
+COLUMN_SOURCE = {"direct_raw": ("raw", "direct"), "direct_zoomout": ("zoomout", "direct"),
+                 "symmetric_zoomout": ("zoomout", "symmetric"), "self_symmetry_zoomout": ("zoomout", "self_symmetry"),
+                 "symmetric_raw": ("raw", "symmetric"), "self_symmetry_raw": ("raw", "self_symmetry")}
+TARGETS = {c: PAPER_ROWS["Ours (paper)"][c] for c in COLUMNS}
+COLUMN_LABELS = {"direct_raw": "direct raw", "direct_zoomout": "direct + ZO", "symmetric_zoomout": "symmetric + ZO",
+                 "self_symmetry_zoomout": "self-symmetry + ZO"}
+
+LEARNED = "Ours (dfmjax, learned)"
+WKS_ZO = "ZoomOut from WKS (dfmjax)"
+AXIOMATIC = "WKS + orientation term + ZoomOut (dfmjax, Ren et al. 2018)"
+PYFM = "pyFM 1.3 WKS + orientation term + ZoomOut"
+#: Legend labels of the curves.
+SHORT = {LEARNED: "Ours", WKS_ZO: "WKS map", AXIOMATIC: "WKS + orientation", PYFM: "pyFM"}
+#: baseline row -> (cache method of its pairs, cache method of its self-symmetry shapes, which pair list)
+BASELINE_SPECS = {WKS_ZO: ("wks", None, "baselines"), AXIOMATIC: ("axiomatic", "axiomatic_self", "baselines"),
+                  PYFM: ("pyfm", "pyfm_self", "pyfm")}
+
+
+def learned_row(results: Sequence[Tuple[str, Mapping]], pairs: Optional[Iterable] = None,
+                shapes: Optional[Iterable[str]] = None) -> Tuple[Dict, Dict]:
+    """The learned model's row from evaluation records (the output of ``experiments/evaluate.py``).
+
+    Args:
+      results: ``(label, result)`` in order of preference; each column is the mean of the
+        per-pair (per-shape, for self-symmetry) records of the first result holding that
+        stage's records (and every requested pair).
+      pairs: restrict to these ``(source, target)`` pairs (default: all records).
+      shapes: restrict the self-symmetry to these shapes (default: all records).
+
+    Returns:
+      ``(row, sources)``: ``row[column]`` a mean (x100) or None where no result has records;
+      ``sources[column]`` the label it came from (or None), and ``row["n_pairs"]`` the
+      number of pair records the direct columns average.
+    """
+    want = None if pairs is None else {tuple(p) for p in pairs}
+    keep = None if shapes is None else set(shapes)
+    row, sources = {}, {}
+    n_pairs = None
+    for col, (stage, kind) in COLUMN_SOURCE.items():
+        row[col], sources[col] = None, None
+        for label, res in results:
+            st = res.get(stage) or {}
+            if kind == "self_symmetry":
+                recs = st.get("per_shape")
+                if recs is None or (keep is not None and not keep <= {r["shape"] for r in recs}):
+                    continue
+                vals = [r[kind] for r in recs if keep is None or r["shape"] in keep]
+            else:
+                recs = st.get("per_pair")
+                if recs is None or (want is not None and not want <= {(r["source"], r["target"]) for r in recs}):
+                    continue
+                vals = [r[kind] for r in recs if want is None or (r["source"], r["target"]) in want]
+                if n_pairs is None:
+                    n_pairs = len(vals)
+            row[col], sources[col] = mean(vals), label
+            break
+    row["n_pairs"] = n_pairs
+    return row, sources
+
+
+def item_name(a: str, b: Optional[str]) -> str:
+    """The cache item of a pair (``"a__b"``) or of a shape's self-symmetry (``"a"``)."""
+    return a if b is None else f"{a}__{b}"
+
+
+def baseline_rows(items: Sequence[Mapping], pairs: Sequence, pyfm_pairs: Sequence,
+                  restrict: Optional[Iterable] = None) -> Dict[str, Dict]:
+    """Baseline rows: means of per-item records.
+
+    Args:
+      items: per-item records ``{"method", "item", "source", "target", "errors": {"<kind>_<stage>": x100}}``
+        (``method`` one of the cache methods of :data:`BASELINE_SPECS`; ``item`` ``"a__b"`` for a
+        pair, ``"a"`` for a self-symmetry shape).
+      pairs, pyfm_pairs: the pairs the axiomatic rows and the pyFM row ran on.
+      restrict: only these pairs (and their source shapes for self-symmetry); a row that did
+        not run on every one of them is left out.
+    """
+    done = {(r["method"], r["item"]): r for r in items}
+    lists = {"baselines": [tuple(p) for p in pairs], "pyfm": [tuple(p) for p in pyfm_pairs]}
+    rows = {}
+    for name, (method, self_method, which) in BASELINE_SPECS.items():
+        plist = lists[which]
+        if restrict is not None:
+            keep = {tuple(p) for p in restrict}
+            if not keep <= set(plist):
+                continue
+            plist = [p for p in plist if p in keep]
+        if not plist:
+            continue
+        keys = [(method, item_name(a, b)) for a, b in plist]
+        if self_method:
+            keys += [(self_method, a) for a in sorted({a for a, _ in plist})]
+        per: Dict[str, List[float]] = {}
+        for key in keys:
+            if key in done:
+                for k, v in done[key]["errors"].items():
+                    per.setdefault(k, []).append(v)
+        row = {c: mean(per.get(c, [])) for c in COLUMNS + EXTRA_COLUMNS}
+        row.update(source="measured", n_pairs=len(plist), n_shapes_self_symmetry=len(per.get("self_symmetry_zoomout", [])))
+        rows[name] = row
+    return rows
+
+
+def target_met(row: Mapping, targets: Mapping = TARGETS) -> Dict[str, Optional[bool]]:
+    """Per column: True when the measured mean is at most the paper's figure, False when above,
+    None without a measurement (no tolerance: docs/method.md §5)."""
+    return {c: None if row.get(c) is None else bool(row[c] <= targets[c]) for c in targets}
+
+
+def target_summary(row: Mapping, met: Mapping, targets: Mapping = TARGETS) -> str:
+    """``"k/n: direct raw no (+0.02), ..."`` over the columns with a measurement; the others
+    are named as having no per-pair record."""
+    measured = [c for c in targets if met.get(c) is not None]
+    parts = [f"{COLUMN_LABELS[c]} {'yes' if met[c] else f'no (+{row[c] - targets[c]:.2f})'}" for c in measured]
+    parts += [f"{COLUMN_LABELS[c]}: {NO_RECORD}" for c in targets if met.get(c) is None]
+    return f"{sum(1 for c in measured if met[c])}/{len(measured)}: " + ", ".join(parts)
+
+
+def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Optional[Sequence[Mapping]],
+                    baseline_pairs: Sequence, pyfm_pairs: Sequence,
+                    subsets: Optional[Mapping[str, Sequence]] = None) -> Dict:
+    """Every number of the reproduce table, from records.
+
+    Args:
+      learned: the learned model's evaluation records, ``(label, result)`` in order of
+        preference (see :func:`learned_row`); empty: no learned row.
+      baseline_items: the baselines' per-item records (:func:`baseline_rows`), or None when
+        the run did not keep them (their rows then hold no numbers).
+      baseline_pairs, pyfm_pairs: the pairs the axiomatic rows and the pyFM row ran on.
+      subsets: ``{"on_baseline_subset": pairs, "on_pyfm_subset": pairs}``: the same-pairs
+        tables to compute (each row restricted to those pairs and their source shapes).
+
+    Returns:
+      ``{"rows", "records", "target_met", <subset keys>}``: ``rows[name]`` the columns (None
+      without records), ``records[name][column]`` where a measured cell came from.
+    """
+    rows, records = {}, {}
+    if learned:
+        row, src = learned_row(learned)
+        row.update(source="measured")
+        rows[LEARNED], records[LEARNED] = row, src
+    b_rows = baseline_rows(baseline_items or [], baseline_pairs, pyfm_pairs)
+    for name, row in b_rows.items():
+        rows[name] = row
+        records[name] = {c: ("records" if baseline_items is not None and row.get(c) is not None else None)
+                         for c in COLUMNS}
+    for name, p in PAPER_ROWS.items():
+        rows[name] = {**{c: p.get(c) for c in COLUMNS}, "source": "paper", "n_pairs": 380, "note": p["note"]}
+    out = {"rows": rows, "records": records,
+           "target_met": target_met(rows[LEARNED]) if LEARNED in rows else {}}
+    for key, plist in (subsets or {}).items():
+        plist = [tuple(p) for p in plist]
+        sub = {}
+        if learned:
+            r, _ = learned_row(learned, pairs=plist, shapes={a for a, _ in plist})
+            sub[LEARNED] = {c: r[c] for c in COLUMNS}
+        for name, r in baseline_rows(baseline_items or [], baseline_pairs, pyfm_pairs, restrict=plist).items():
+            sub[name] = {c: r.get(c) for c in COLUMNS}
+        out[key] = sub
+    return out
+
+
+def _train_s(training: Mapping) -> float:
+    """Training wall time: this invocation's, or the reused run's as its history logged it."""
+    if training.get("reused"):
+        return float(training.get("history_span_s") or 0.0)
+    return float(training.get("train_wall_s", 0.0))
+
+
+def _cell(value: Optional[float], summary_value: Optional[float]) -> str:
+    """A measured cell: the value from records, else "no per-pair record" where the run had one."""
+    if value is not None:
+        return _fmt(value)
+    return NO_RECORD if summary_value is not None else "–"
+
+
+def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reproduce_faust",
+                       record_names: Optional[Mapping[str, str]] = None) -> str:
+    """The reproduce table (``reproduce_faust.md``): numbers from :func:`reproduce_table`,
+    run metadata and timings from the run's summary JSON."""
+    rows = table["rows"]
+    old_rows = summary.get("rows", {})
+    record_names = record_names or {}
+    lines = [
+        f"# FAUST_r: direct, symmetric and self-symmetry errors (x100, {summary['geodesics']} geodesics)",
+        "",
+        f"Command: `{summary['command']}`  ",
+        f"Run: {summary['started']} - {summary['finished']}, wall time {summary['wall_s'] / 60:.1f} min "
+        f"(all parts, cached ones included, as they ran: {summary.get('compute_s_total', 0) / 60:.1f} min; "
+        f"training {_train_s(summary['training']) / 60:.1f} min"
+        f"{' when it ran (reused; first to last step in history.jsonl)' if summary['training'].get('reused') else ''}), "
+        f"machine: {summary['machine']['platform']}, {summary['machine']['cpu_count']} CPUs, "
+        f"jax {summary['machine']['jax_version']} on {summary['machine']['jax_backend']}.",
+        "",
+        f"CPU budget of the issue (90 min on this 2-core machine, CPU config, all parts): "
+        f"{'met' if summary.get('compute_s_total', 0) <= 90 * 60 else 'NOT met'} "
+        f"({summary.get('compute_s_total', 0) / 60:.0f} min as the parts ran; the machine was shared while they ran).",
+        "",
+        "Every number below is the mean of committed per-pair records (`python benchmarks/reproduce.py "
+        "--from_committed` re-renders this file from them; docs/method.md §5). A cell reads "
+        f"\"{NO_RECORD}\" where the run measured a value whose per-pair records are not in the repository.",
+        "",
+        "| method | source | pairs | per-pair records | direct raw | direct + ZoomOut | symmetric + ZoomOut | "
+        "self-symmetry + ZoomOut | target met? |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, row in rows.items():
+        old = old_rows.get(name, {})
+        if row["source"] == "paper":
+            cells = [_fmt(row.get(c)) for c in COLUMNS]
+            rec, target, pairs = "–", "–", "380"
+        else:
+            src = table["records"].get(name, {})
+            labels = []
+            for c in COLUMNS:
+                lab = src.get(c)
+                if lab is not None and lab not in labels:
+                    labels.append(lab)
+            rec = "; ".join(record_names.get(lab, lab) for lab in labels) if labels else NO_RECORD
+            if labels and any(src.get(c) is None and old.get(c) is not None for c in COLUMNS):
+                rec += f"; the rest: {NO_RECORD}"
+            cells = []
+            for c in COLUMNS:
+                cell = _cell(row.get(c), old.get(c))
+                if name == LEARNED and row.get(c) is not None:
+                    cell = f"**{cell}** (paper {_fmt(TARGETS[c])})"
+                cells.append(cell)
+            target = target_summary(row, table["target_met"]) if name == LEARNED else "–"
+            pairs = row.get("n_pairs") or old.get("n_pairs") or "–"
+        lines.append(f"| {name} | {row['source']} | {pairs} | {rec} | " + " | ".join(cells) + f" | {target} |")
+    missing = [(name, c) for name, row in rows.items() if row["source"] == "measured"
+               for c in COLUMNS if row.get(c) is None and old_rows.get(name, {}).get(c) is not None]
+    if missing:
+        lines += ["", f"Cells marked \"{NO_RECORD}\": the run's summary (`{out_name}.json`, `rows`) holds a mean "
+                  "for each, computed from a result cache that was not committed; without the per-pair records "
+                  "those means cannot be re-derived here, so this table does not repeat them."]
+    lines += [
+        "",
+        "Curves (cumulative geodesic error, [n] = pairs): " + ", ".join(
+            f"`{out_name}_{k}.png`" for k in summary.get("figures", {})) + " (from the run, not re-rendered).",
+        "",
+        "Paper rows: the number of a method refined by something other than ZoomOut (BCICP, MapTree) sits in "
+        "the column of its final map. Self-symmetry: every shape of the pairs (learned) or the source shapes of "
+        "the pairs (baselines).",
+        "",
+        f"Landmarks: the learned model is scored on all template landmarks; the baselines on "
+        f"{summary.get('baseline_landmarks', 'all')} of them (a fixed random subset, the same on every pair; an "
+        "unbiased estimate of the all-landmark mean that bounds the exact-geodesic cost of their far-off matches).",
+    ]
+    for key, label in (("on_baseline_subset", "baselines"), ("on_pyfm_subset", "pyfm")):
+        sub = table.get(key)
+        if not sub:
+            continue
+        old_sub = summary.get(key) or {}
+        lines += ["", f"On the {label} subset ({summary['pairs'][label]} pairs, listed in the JSON), every measured "
+                  "row on the same pairs:", "",
+                  "| method | direct raw | direct + ZoomOut | symmetric + ZoomOut | self-symmetry + ZoomOut |",
+                  "|---|---|---|---|---|"]
+        for name, row in sub.items():
+            lines.append(f"| {name} | " + " | ".join(_cell(row.get(c), (old_sub.get(name) or {}).get(c))
+                                                     for c in COLUMNS) + " |")
+    t = summary.get("timing", {})
+    if t:
+        lines += ["", "Time per item (mean and median; the first item of a run includes compilation; "
+                  "on the machine of the run that computed it; from the run's summary):", ""]
+        names = {"wks": WKS_ZO + " (direct map, per pair)", "axiomatic": AXIOMATIC + " (direct + symmetric, per pair)",
+                 "axiomatic_self": AXIOMATIC + " (self-symmetry, per shape)", "pyfm": PYFM + " (direct + symmetric, per pair)",
+                 "pyfm_self": PYFM + " (self-symmetry, per shape)"}
+        for k, label in names.items():
+            if k in t:
+                lines.append(f"- {label}: {t[k]['mean_total_s']:.1f} s / {t[k]['median_total_s']:.1f} s "
+                             f"({t[k]['n_items']} items)")
+        if "learned_eval_s" in t:
+            n = (rows.get(LEARNED) or {}).get("n_pairs") or old_rows.get(LEARNED, {}).get("n_pairs")
+            lines.append(f"- {LEARNED}: evaluation {t['learned_eval_s'] / 60:.1f} min for {n} pairs "
+                         "(raw + ZoomOut, direct + symmetric, and self-symmetry)")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# The demo table (experiments/demo.py)
+# ---------------------------------------------------------------------------------------------
+
+DEMO_ROWS = (("untrained network", "untrained", "raw"), ("trained", "trained", "raw"),
+             ("trained + ZoomOut", "trained", "zoomout"))
+
+
+def demo_table(demo: Mapping) -> Dict[str, Dict[str, Optional[float]]]:
+    """The demo's three rows (direct, symmetric, self-symmetry) from its per-pair records
+    (None where ``demo.json`` holds no records)."""
+    recs = demo.get("records") or {}
+    out = {}
+    for label, which, stage in DEMO_ROWS:
+        st = (recs.get(which) or {}).get(stage) or {}
+        pp, ps = st.get("per_pair"), st.get("per_shape")
+        out[label] = {"direct": None if pp is None else mean(r["direct"] for r in pp),
+                      "symmetric": None if pp is None else mean(r["symmetric"] for r in pp),
+                      "self_symmetry": None if ps is None else mean(r["self_symmetry"] for r in ps)}
+    return out
+
+
+def demo_markdown(demo: Mapping) -> str:
+    """The demo table (``demo.md``), every number the mean of ``demo.json``'s per-pair records."""
+    t = demo_table(demo)
+    n_tr, n_te = demo.get("n_train", "?"), demo.get("n_test", "?")
+    lines = [
+        "# The demo on the generated family (x100)",
+        "",
+        f"Command: `{demo.get('command', 'python experiments/demo.py')}`; generator version "
+        f"{demo.get('generator_version', '?')}; {demo.get('steps')} steps, {n_tr} training and {n_te} held-out "
+        f"shapes, {demo.get('n_pairs')} held-out pairs, {demo.get('geodesics')} geodesics, "
+        f"{demo.get('wall_time_s', 0) / 60:.1f} min. Every number is the mean of the per-pair (per-shape) "
+        "records in `demo.json`.",
+        "",
+        "| generated family (×100) | direct | symmetric | self-symmetry |",
+        "|---|---|---|---|",
+    ]
+    for label, row in t.items():
+        lines.append(f"| {label} | " + " | ".join(NO_RECORD if row[k] is None else f"{row[k]:.3g}"
+                                                   for k in ("direct", "symmetric", "self_symmetry")) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# Re-rendering every committed table
+# ---------------------------------------------------------------------------------------------
+
+#: Evaluation records of the committed FAUST_r checkpoint, in order of preference: the full
+#: evaluation (raw and ZoomOut) first, the raw-only one after it.
+LEARNED_RECORD_FILES = ("faust_xyz_test380.json", "faust_cpu_test380_raw.json")
+
+
+def _load(path: str):
+    with open(path) as f:
+        return json.load(f)
+
+
+def render_committed(results_dir: str) -> Dict[str, str]:
+    """Every committed table, re-rendered from the committed records in ``results_dir``
+    (``benchmarks/results``): ``{file name: Markdown}`` for ``reproduce_faust.md``,
+    ``robustness.md`` and ``demo.md``, each only where its inputs are there.
+
+    Inputs: ``reproduce_faust.json`` (the run's summary and, when the run kept them, its
+    ``records``) with the learned model's evaluation records (``records.learned_files``,
+    default :data:`LEARNED_RECORD_FILES`, the ones present); ``robustness.json``
+    (``per_pair`` and ``meta``); ``demo.json`` (``records``).
+    """
+    out = {}
+    path = os.path.join(results_dir, "reproduce_faust.json")
+    if os.path.isfile(path):
+        summary = _load(path)
+        rec = summary.get("records") or {}
+        files = rec.get("learned_files") or [f for f in LEARNED_RECORD_FILES
+                                            if os.path.isfile(os.path.join(results_dir, f))]
+        learned = [(f, _load(os.path.join(results_dir, f))) for f in files]
+        pairs = summary.get("pairs", {})
+        b_pairs = pairs.get("baseline_subset")
+        if not isinstance(b_pairs, list):  # "all evaluated pairs": the learned model's
+            b_pairs = pairs.get("learned_subset") if isinstance(pairs.get("learned_subset"), list) else \
+                [(r["source"], r["target"]) for r in learned[0][1]["raw"]["per_pair"]] if learned else []
+        p_pairs = pairs.get("pyfm_subset", [])
+        subsets = {k: (b_pairs if k == "on_baseline_subset" else p_pairs)
+                   for k in ("on_baseline_subset", "on_pyfm_subset") if summary.get(k)}
+        table = reproduce_table(learned, rec.get("baselines"), b_pairs, p_pairs, subsets)
+        names = {f: f"`{f}`" + (" (raw maps only)" if "zoomout" not in dict(learned)[f] else "") for f in files}
+        names["records"] = "`reproduce_faust.json` (`records`)"
+        out["reproduce_faust.md"] = reproduce_markdown(summary, table, "reproduce_faust", names)
+    path = os.path.join(results_dir, "robustness.json")
+    if os.path.isfile(path):
+        rob = _load(path)
+        meta = rob["meta"]
+        res = robustness_aggregate(rob["per_pair"], meta["stages"], meta["kinds"], meta["levels"])
+        out["robustness.md"] = robustness_markdown(res, meta)
+    path = os.path.join(results_dir, "demo.json")
+    if os.path.isfile(path):
+        out["demo.md"] = demo_markdown(_load(path))
+    return out
+
+
+_MARK = "<!-- rendered from benchmarks/results/"
+
+
+def refresh_readme(readme: str, texts: Mapping[str, str]) -> str:
+    """Refresh the README tables marked ``<!-- rendered from benchmarks/results/X -->``: each
+    row becomes the row of X's table (same header) with the same first cell, so quoted
+    tables follow their re-rendered sources (``tests/test_reporting.py`` checks they do)."""
+    lines = readme.split("\n")
+    out, i = [], 0
+    while i < len(lines):
+        out.append(lines[i])
+        if lines[i].startswith(_MARK) and lines[i].endswith("-->"):
+            src = texts.get(lines[i][len(_MARK):-3].strip())
+            j = i + 1
+            block = []
+            while j < len(lines) and lines[j].startswith("|"):
+                block.append(lines[j])
+                j += 1
+            if src is not None and block:
+                src_lines = src.split("\n")
+                if block[0] in src_lines:
+                    k = src_lines.index(block[0])
+                    table = []
+                    while k < len(src_lines) and src_lines[k].startswith("|"):
+                        table.append(src_lines[k])
+                        k += 1
+                    by_first = {t.split("|")[1].strip(): t for t in table[2:]}
+                    block = block[:2] + [by_first.get(b.split("|")[1].strip(), b) for b in block[2:]]
+            out.extend(block)
+            i = j
+            continue
+        i += 1
+    return "\n".join(out)

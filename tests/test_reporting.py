@@ -1,0 +1,242 @@
+"""Committed tables equal their committed per-pair records; the reproduce table's aggregation and
+"target met" logic; the code hash that keys result caches."""
+
+import json
+import os
+import re
+import shutil
+
+import numpy as np
+import pytest
+
+from dfmjax import reporting as rep
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(REPO, "benchmarks", "results")
+
+
+def _load(name):
+    with open(os.path.join(RESULTS, name)) as f:
+        return json.load(f)
+
+
+def _rows(md, first_cell):
+    """Cells of the Markdown table rows whose first cell is ``first_cell``."""
+    out = []
+    for ln in md.splitlines():
+        cells = [c.strip() for c in ln.strip().strip("|").split("|")]
+        if ln.startswith("|") and cells[0] == first_cell:
+            out.append(cells)
+    return out
+
+
+def _num(cell):
+    m = re.search(r"-?\d+\.\d+", cell.replace("*", ""))
+    return None if m is None else float(m.group(0))
+
+
+# --------------------------------------------------------------------------- the committed tables
+
+
+def test_every_committed_table_is_its_records_rendered():
+    """`benchmarks/reproduce.py --from_committed` would change nothing: each committed table is
+    exactly what its committed per-pair records render to."""
+    texts = rep.render_committed(RESULTS)
+    assert {"reproduce_faust.md", "robustness.md", "demo.md"} <= set(texts)
+    for name, text in texts.items():
+        with open(os.path.join(RESULTS, name)) as f:
+            assert f.read() == text, f"{name} is stale: run python benchmarks/reproduce.py --from_committed"
+
+
+def test_reproduce_table_numbers_are_record_means():
+    """Independently of dfmjax.reporting: every learned-model cell is the mean of its records
+    (rounded as shown), every other measured cell without records says so."""
+    md = open(os.path.join(RESULTS, "reproduce_faust.md")).read()
+    files = [f for f in rep.LEARNED_RECORD_FILES if os.path.isfile(os.path.join(RESULTS, f))]
+    assert files, "no per-pair record of the learned model is committed"
+    res = [_load(f) for f in files]
+    row = _rows(md, rep.LEARNED)[0]  # the main table (the same-pairs tables follow it)
+    header = [c.strip() for c in md.split("| method | source |")[1].splitlines()[0].strip(" |").split("|")]
+    cells = dict(zip(["source"] + header, row[1:]))
+    want = {"direct raw": ("raw", "per_pair", "direct"), "direct + ZoomOut": ("zoomout", "per_pair", "direct"),
+            "symmetric + ZoomOut": ("zoomout", "per_pair", "symmetric"),
+            "self-symmetry + ZoomOut": ("zoomout", "per_shape", "self_symmetry")}
+    checked = 0
+    for col, (stage, key, kind) in want.items():
+        have = [r for r in res if r.get(stage) and r[stage].get(key) is not None]
+        if not have:
+            assert cells[col] == rep.NO_RECORD
+            continue
+        m = np.mean([p[kind] for p in have[0][stage][key]])
+        assert _num(cells[col]) == pytest.approx(m, abs=0.006), (col, cells[col], m)
+        checked += 1
+    assert checked >= 1
+    assert cells["pairs"] == str(len(res[0]["raw"]["per_pair"])) == "380"
+    summary = _load("reproduce_faust.json")
+    if not (summary.get("records") or {}).get("baselines"):
+        for name in (rep.WKS_ZO, rep.AXIOMATIC, rep.PYFM):
+            for r in _rows(md, name):
+                assert all(c in (rep.NO_RECORD, "–") for c in r[4:8]), r
+
+
+def test_robustness_table_numbers_are_record_means():
+    rob = _load("robustness.json")
+    md = open(os.path.join(RESULTS, "robustness.md")).read()
+    recs = rob["per_pair"]
+    for group in ("clean", "perturbed"):
+        g = [r for r in recs if r["group"] == group]
+        (row,) = _rows(md, group)
+        assert int(row[1]) == len(g)
+        for i, (stage, kind) in enumerate((("raw", "direct"), ("zoomout", "direct"), ("raw", "symmetric"),
+                                           ("zoomout", "symmetric"))):
+            assert float(row[2 + i]) == pytest.approx(np.mean([r[stage][kind] for r in g]), abs=0.006)
+    for kind in rob["meta"]["kinds"]:
+        g = [r for r in recs if r["kind"] == kind]
+        (row,) = _rows(md, kind)[:1]
+        assert int(row[1]) == len(g)
+        assert float(row[3]) == pytest.approx(np.mean([r["zoomout"]["direct"] for r in g]), abs=0.006)
+    for horse in sorted({r["base"] for r in recs}):
+        (row,) = _rows(md, horse)
+        p = [r for r in recs if r["base"] == horse and r["group"] == "perturbed"]
+        d, s = (float(x) for x in row[4].split("/"))
+        assert d == pytest.approx(np.mean([r["zoomout"]["direct"] for r in p]), abs=0.006)
+        assert s == pytest.approx(np.mean([r["zoomout"]["symmetric"] for r in p]), abs=0.006)
+
+
+def test_demo_table_numbers_are_record_means():
+    demo = _load("demo.json")
+    md = open(os.path.join(RESULTS, "demo.md")).read()
+    for label, which, stage in rep.DEMO_ROWS:
+        (row,) = _rows(md, label)
+        st = ((demo.get("records") or {}).get(which) or {}).get(stage)
+        if st is None:
+            assert row[1:] == [rep.NO_RECORD] * 3
+            continue
+        for cell, (key, kind) in zip(row[1:], (("per_pair", "direct"), ("per_pair", "symmetric"),
+                                               ("per_shape", "self_symmetry"))):
+            m = np.mean([r[kind] for r in st[key]])
+            assert float(cell) == pytest.approx(m, rel=0.005), (label, kind)
+
+
+def test_readme_tables_marked_as_rendered_are_copies():
+    """A README table preceded by ``<!-- rendered from benchmarks/results/X -->`` quotes X's
+    lines verbatim, so the README cannot drift from the records."""
+    readme = open(os.path.join(REPO, "README.md")).read()
+    texts = rep.render_committed(RESULTS)
+    marks = list(re.finditer(r"<!-- rendered from benchmarks/results/(\S+) -->\n((?:\|.*\n)+)", readme))
+    assert marks, "the README marks no rendered table"
+    for m in marks:
+        for line in m.group(2).splitlines():
+            assert line in texts[m.group(1)].splitlines(), (m.group(1), line)
+
+
+# --------------------------------------------------------------------------- aggregation logic
+
+
+def _result(pairs, shapes, raw=True, zoomout=True):
+    out = {}
+    for stage, ok, off in (("raw", raw, 1.0), ("zoomout", zoomout, 0.0)):
+        if ok:
+            out[stage] = {"per_pair": [{"source": a, "target": b, "direct": d + off, "symmetric": s + off}
+                                       for (a, b), (d, s) in pairs.items()],
+                          "per_shape": [{"shape": n, "self_symmetry": v + off} for n, v in shapes.items()]}
+    return out
+
+
+PAIRS = {("a", "b"): (1.0, 2.0), ("b", "a"): (2.0, 4.0), ("a", "c"): (3.0, 6.0)}
+SHAPES = {"a": 1.0, "b": 3.0, "c": 5.0}
+
+
+def test_learned_row_means_restriction_and_preference():
+    row, src = rep.learned_row([("full", _result(PAIRS, SHAPES))])
+    assert row["direct_zoomout"] == pytest.approx(2.0) and row["direct_raw"] == pytest.approx(3.0)
+    assert row["symmetric_zoomout"] == pytest.approx(4.0) and row["self_symmetry_zoomout"] == pytest.approx(3.0)
+    assert row["n_pairs"] == 3 and set(src.values()) == {"full"}
+    sub, _ = rep.learned_row([("full", _result(PAIRS, SHAPES))], pairs=[("a", "b"), ("a", "c")], shapes={"a"})
+    assert sub["direct_zoomout"] == pytest.approx(2.0) and sub["self_symmetry_zoomout"] == pytest.approx(1.0)
+    # a raw-only file serves the raw columns; ZoomOut columns stay empty (no record), never invented
+    row, src = rep.learned_row([("raw_only", _result(PAIRS, SHAPES, zoomout=False))])
+    assert row["direct_raw"] == pytest.approx(3.0) and src["direct_raw"] == "raw_only"
+    assert row["direct_zoomout"] is None and src["direct_zoomout"] is None
+    # the first result holding a stage wins, per column
+    row, src = rep.learned_row([("zo", _result(PAIRS, SHAPES, raw=False)), ("raw", _result(PAIRS, SHAPES))])
+    assert src["direct_zoomout"] == "zo" and src["direct_raw"] == "raw"
+    # a file that lacks a requested pair is not used for that subset
+    row, _ = rep.learned_row([("full", _result(PAIRS, SHAPES))], pairs=[("c", "a")])
+    assert row["direct_raw"] is None
+
+
+def test_target_met_is_at_most_the_paper_figure():
+    t = {"direct_raw": 3.1, "direct_zoomout": 1.9, "symmetric_zoomout": 3.0, "self_symmetry_zoomout": 2.6}
+    row = {"direct_raw": 3.1, "direct_zoomout": 1.9006, "symmetric_zoomout": 2.5, "self_symmetry_zoomout": None}
+    met = rep.target_met(row, t)
+    assert met == {"direct_raw": True, "direct_zoomout": False, "symmetric_zoomout": True,
+                   "self_symmetry_zoomout": None}
+    text = rep.target_summary(row, met, t)
+    assert text.startswith("2/3: ")
+    assert "direct + ZO no (+0.00)" in text and "direct raw yes" in text
+    assert f"self-symmetry + ZO: {rep.NO_RECORD}" in text
+
+
+def test_baseline_rows_from_items():
+    pairs = [("a", "b"), ("b", "a")]
+    items = [
+        {"method": "axiomatic", "item": "a__b", "errors": {"direct_raw": 10.0, "direct_zoomout": 4.0}},
+        {"method": "axiomatic", "item": "b__a", "errors": {"direct_raw": 20.0, "direct_zoomout": 6.0}},
+        {"method": "axiomatic_self", "item": "a", "errors": {"self_symmetry_zoomout": 1.0}},
+        {"method": "axiomatic_self", "item": "b", "errors": {"self_symmetry_zoomout": 3.0}},
+        {"method": "pyfm", "item": "a__b", "errors": {"direct_raw": 8.0}},
+    ]
+    rows = rep.baseline_rows(items, pairs, [("a", "b")])
+    ax = rows[rep.AXIOMATIC]
+    assert ax["direct_raw"] == pytest.approx(15.0) and ax["direct_zoomout"] == pytest.approx(5.0)
+    assert ax["self_symmetry_zoomout"] == pytest.approx(2.0) and ax["n_pairs"] == 2
+    assert ax["n_shapes_self_symmetry"] == 2 and ax["symmetric_zoomout"] is None
+    assert rows[rep.PYFM]["direct_raw"] == pytest.approx(8.0) and rows[rep.PYFM]["n_pairs"] == 1
+    sub = rep.baseline_rows(items, pairs, [("a", "b")], restrict=[("b", "a")])
+    assert rep.PYFM not in sub  # it did not run on that pair: no row there
+    assert sub[rep.AXIOMATIC]["direct_raw"] == pytest.approx(20.0)
+    assert sub[rep.AXIOMATIC]["self_symmetry_zoomout"] == pytest.approx(3.0)  # the subset's source shapes
+
+
+def test_reproduce_table_and_markdown_end_to_end():
+    learned = [("ours.json", _result(PAIRS, SHAPES))]
+    table = rep.reproduce_table(learned, [], [("a", "b")], [], {"on_baseline_subset": [("a", "b")]})
+    assert table["rows"][rep.LEARNED]["direct_zoomout"] == pytest.approx(2.0)
+    assert table["target_met"]["direct_zoomout"] is False  # 2.0 > 1.9
+    assert table["on_baseline_subset"][rep.LEARNED]["direct_zoomout"] == pytest.approx(1.0)
+    summary = dict(geodesics="exact", command="c", started="s", finished="f", wall_s=1.0,
+                   training={"reused": False, "train_wall_s": 60.0},
+                   machine={"platform": "p", "cpu_count": 2, "jax_version": "0", "jax_backend": "cpu"},
+                   pairs={"baselines": 1}, rows=table["rows"], on_baseline_subset=table["on_baseline_subset"])
+    md = rep.reproduce_markdown(summary, table, "x", {"ours.json": "`ours.json`"})
+    row = _rows(md, rep.LEARNED)[0]
+    assert row[3] == "`ours.json`" and row[5].startswith("**2.00**") and row[-1].startswith("1/4: ")
+
+
+def test_code_key_covers_every_source_file(tmp_path):
+    import dfmjax
+
+    src = os.path.dirname(os.path.abspath(dfmjax.__file__))
+    dst = tmp_path / "dfmjax"
+    def only_sources(folder, names):
+        return [n for n in names if n == "__pycache__" or (os.path.isfile(os.path.join(folder, n))
+                                                           and not n.endswith(".py"))]
+
+    shutil.copytree(src, dst, ignore=only_sources)
+    k0 = rep.code_key(str(dst))
+    assert k0 == rep.code_key(src)
+    for rel in ("features/kpconv.py", "spectral.py", "batching.py", "datasets.py"):
+        with open(dst / rel, "a") as f:
+            f.write("\n# changed\n")
+        k1 = rep.code_key(str(dst))
+        assert k1 != k0, rel
+        k0 = k1
+
+
+def test_refresh_readme_follows_the_rendered_rows():
+    texts = {"t.md": "# T\n\n| a | b |\n|---|---|\n| x | 1.00 |\n| y | 2.00 |\n"}
+    readme = ("intro\n<!-- rendered from benchmarks/results/t.md -->\n| a | b |\n|---|---|\n| y | 9.99 |\n\nmore\n")
+    out = rep.refresh_readme(readme, texts)
+    assert "| y | 2.00 |" in out and "9.99" not in out and out.endswith("\nmore\n")
+    assert rep.refresh_readme(out, texts) == out
