@@ -138,15 +138,14 @@ def _find_mesh_dir(root: str) -> str:
         raise DfmError(f"{root}: dataset root does not exist")
     if has_meshes(root):
         return root
-    subs = sorted(
-        os.path.join(root, d)
-        for d in os.listdir(root)
-        if has_meshes(os.path.join(root, d)) and os.path.isdir(os.path.join(root, d, "corres"))
-    )
+    meshy = sorted(os.path.join(root, d) for d in os.listdir(root) if has_meshes(os.path.join(root, d)))
+    # the sub-folder with ground truth; an unlabelled collection (no corres/ anywhere) may
+    # keep its meshes in a single sub-folder too
+    subs = [d for d in meshy if os.path.isdir(os.path.join(d, "corres"))] or meshy
     if len(subs) == 1:
         return subs[0]
     if not subs:
-        raise DfmError(f"{root}: no mesh files (.off/.ply/.obj) here or in a sub-folder with corres/")
+        raise DfmError(f"{root}: no mesh files (.off/.ply/.obj) here or in a sub-folder")
     raise DfmError(f"{root}: several mesh folders ({', '.join(os.path.basename(s) for s in subs)}); pass one")
 
 
@@ -281,11 +280,45 @@ class ShapeDataset:
 
     # ---- splits and pairs -----------------------------------------------------------
     def split(self, which: str) -> List[str]:
-        """Shape names of ``"train"``, ``"test"`` or ``"all"``."""
+        """Shape names of ``"train"``, ``"test"``, ``"all"``, or the model-selection halves
+        of the training split, ``"fit"`` and ``"val"``.
+
+        ``val`` is ``val.txt`` when the root has one; otherwise, on FAUST_r names, the
+        training shapes ``tr_reg_070``-``079`` (one held-out person, all ten poses, as the
+        test split holds out people); on any other dataset, every 8th training shape
+        (natural order, starting with the 8th). ``fit`` is the rest of ``train``. Model
+        selection reads ``val``; the test split is never used for it.
+        """
         if which == "all":
             return list(self.names)
+        if which in ("fit", "val"):
+            train = self.split("train")
+            val = self._split_file("val")
+            if val is None:
+                ids = [_FAUST_RE.match(n) for n in train]
+                if train and all(ids):
+                    val = [n for n, m in zip(train, ids) if 70 <= int(m.group(1)) < 80]
+                else:
+                    val = [n for i, n in enumerate(train) if i % 8 == 7]
+            vs = set(val)
+            out = [n for n in train if n in vs] if which == "val" else [n for n in train if n not in vs]
+            if not out:
+                raise DfmError(f"{self.root}: split {which!r} is empty (training split has {len(train)} shapes)")
+            return out
         if which not in ("train", "test"):
-            raise DfmError(f"unknown split {which!r}: expected train, test or all")
+            raise DfmError(f"unknown split {which!r}: expected train, test, all, fit or val")
+        names = self._split_file(which)
+        if names is not None:
+            return names
+        nums = [_FAUST_RE.match(n) for n in self.names]
+        if self.names and all(nums):
+            ids = {n: int(m.group(1)) for n, m in zip(self.names, nums)}
+            return [n for n in self.names if (ids[n] < 80) == (which == "train")]
+        raise DfmError(
+            f"{self.root}: no {which}.txt split file, and the shape names do not follow FAUST_r's protocol"
+        )
+
+    def _split_file(self, which: str) -> Optional[List[str]]:
         for base in (self.root, self.mesh_dir):
             path = os.path.join(base, f"{which}.txt")
             if os.path.isfile(path):
@@ -295,18 +328,12 @@ class ShapeDataset:
                 if missing:
                     raise DfmError(f"{path}: names with no mesh: {', '.join(missing[:5])}")
                 return names
-        nums = [_FAUST_RE.match(n) for n in self.names]
-        if self.names and all(nums):
-            ids = {n: int(m.group(1)) for n, m in zip(self.names, nums)}
-            return [n for n in self.names if (ids[n] < 80) == (which == "train")]
-        raise DfmError(
-            f"{self.root}: no {which}.txt split file, and the shape names do not follow FAUST_r's protocol"
-        )
+        return None
 
     def pairs(self, spec: str) -> List[Tuple[str, str]]:
         """Pairs from a spec: ``"test"``/``"train"``/``"all"`` (all ordered pairs of distinct
         shapes of that split) or a path to a pairs file."""
-        if spec in ("train", "test", "all"):
+        if spec in ("train", "test", "all", "fit", "val"):
             names = self.split(spec)
             return [(a, b) for a, b in itertools.permutations(names, 2)]
         pairs = read_pairs(spec)

@@ -5,9 +5,10 @@ Data-parallel training
     over all devices (of every process). The batch of pairs is sharded over it
     (``NamedSharding(mesh, P("data"))``: leading axis split, so each device holds
     ``batch_pairs / n_devices`` pairs), parameters and optimizer state are
-    replicated (``P()``), and the training step of :mod:`dfmjax.train` is
+    replicated (``P()``), and the training step that :mod:`dfmjax.train` hands over is
     ``jax.jit``-compiled with these in/out shardings
-    (:func:`make_sharded_train_step`): the step's math is unchanged and XLA's SPMD
+    (:func:`make_sharded_train_step`; the training bank is replicated and only the
+    step's pair indices are sharded): the step's math is unchanged and XLA's SPMD
     partitioner inserts the all-reduce of the gradients (the batch mean of the
     loss spans the sharded axis). The global batch stays ``cfg.batch_pairs``, so
     a run on N devices follows the single-device run up to float reassociation.
@@ -21,7 +22,7 @@ Several processes (hosts)
     are stitched together by JAX. Checkpoints hold host (numpy) copies of the
     replicated state, written by orbax with all processes taking part (orbax's
     primary process writes replicated data), so that a checkpoint restores on
-    any device topology, one device included.
+    any device topology, one device included (the I/O is :mod:`dfmjax.checkpoint`'s).
 
 Sharded evaluation
     :func:`owner_of_targets` splits the pairs of an evaluation over processes by
@@ -63,8 +64,6 @@ __all__ = [
     "shard_batch",
     "to_host",
     "make_sharded_train_step",
-    "restore_replicated",
-    "restore_on_local_device",
     "gather_objects",
     "owner_of_targets",
     "map_over_devices",
@@ -260,51 +259,25 @@ def to_host(tree):
 # ---------------------------------------------------------------------------------------
 # Training
 # ---------------------------------------------------------------------------------------
-def make_sharded_train_step(cfg, optimizer, mesh: Mesh) -> Callable:
-    """The step of :func:`dfmjax.train.make_train_step`, compiled for ``mesh``.
+def make_sharded_train_step(step_fn: Callable, mesh: Mesh, n_args: int = 5, batch_args: Sequence[int] = (3,),
+                            n_out: int = 4) -> Callable:
+    """``step_fn`` jit-compiled for ``mesh``: the arguments at ``batch_args`` sharded on their
+    leading (batch) axis over ``"data"``, the other ``n_args`` arguments and the ``n_out``
+    outputs replicated.
 
-    ``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss)`` with
-    ``params``, ``opt_state``, ``key`` and the outputs replicated and ``rec_m``,
-    ``rec_n``, ``lm`` (leaves ``(B, ...)``, ``B = cfg.batch_pairs``) sharded on their
-    leading axis. Pass global arrays (:func:`replicate`, :func:`shard_batch`).
+    For the training step of :func:`dfmjax.train.bank_step_fn`
+    (``(params, opt_state, bank, idx, key) -> (params, opt_state, loss, finite)``) only the
+    ``(B, 2)`` pair indices are sharded (the defaults); the replicated bank is gathered
+    inside the step, so each device holds ``B / n_devices`` pairs and XLA inserts the
+    gradient all-reduce. Pass global arrays (:func:`replicate`, :func:`shard_batch`).
     """
-    from dfmjax.train import train_step_fn
-
-    if cfg.batch_pairs % mesh.size:
-        raise DfmError(f"batch_pairs={cfg.batch_pairs} is not divisible by the mesh's {mesh.size} devices")
     rep, bat = replicated_sharding(mesh), batch_sharding(mesh)
+    batch_args = set(int(i) for i in batch_args)
     return jax.jit(
-        train_step_fn(cfg, optimizer),
-        in_shardings=(rep, rep, bat, bat, bat, rep),
-        out_shardings=(rep, rep, rep),
+        step_fn,
+        in_shardings=tuple(bat if i in batch_args else rep for i in range(n_args)),
+        out_shardings=tuple(rep for _ in range(n_out)),
     )
-
-
-def restore_replicated(mngr, step: int, params_like, opt_state_like, mesh: Mesh):
-    """Restore ``(params, opt_state)`` of a checkpoint as arrays replicated over ``mesh``,
-    whatever topology saved it (a single device, a mesh, several processes)."""
-    import orbax.checkpoint as ocp
-
-    rep = replicated_sharding(mesh)
-    abstract = jax.tree_util.tree_map(
-        lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype, sharding=rep) if hasattr(x, "shape") else x,
-        to_host({"params": params_like, "opt_state": opt_state_like}),
-    )
-    out = mngr.restore(step, args=ocp.args.StandardRestore(abstract))
-    return out["params"], out["opt_state"]
-
-
-def restore_on_local_device(mngr, step: int):
-    """Restore a checkpoint's whole tree onto this process's first local device, whatever
-    topology saved it (orbax refuses a plain restore when the saving devices are absent)."""
-    import orbax.checkpoint as ocp
-
-    path = os.path.join(str(mngr.directory), str(int(step)), "default")
-    meta = ocp.StandardCheckpointer().metadata(path)
-    tree = getattr(meta, "item_metadata", meta)
-    dev = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-    abstract = jax.tree_util.tree_map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=dev), tree)
-    return mngr.restore(step, args=ocp.args.StandardRestore(abstract))
 
 
 # ---------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -43,6 +43,10 @@ def evaluate(
     shard_processes: bool = False,
     records_dir: Optional[str] = None,
     written: Optional[List[str]] = None,
+    landmark_rows: Optional[np.ndarray] = None,
+    geodesic_cutoff: Optional[float] = None,
+    geodesic_mesh: Optional[Callable[[str], Any]] = None,
+    self_shapes: Optional[Sequence[str]] = None,
 ) -> Dict:
     """Evaluate ``matcher`` (a :class:`dfmjax.inference.Matcher`) on ``pairs`` of ``dataset``.
 
@@ -67,6 +71,18 @@ def evaluate(
         that a rerun resumes; the caller removes the folder once its outputs are written.
       written: a list to which the paths of the point-map files written are appended (so that a
         caller whose later output fails can remove them).
+      landmark_rows: score only these template rows (e.g. a fixed
+        :func:`dfmjax.datasets.landmark_subset`; default all): bounds the geodesic queries
+        per target when maps are poor.
+      geodesic_cutoff: :class:`~dfmjax.geodesic.GeodesicDistances`' ``cutoff`` (default its
+        own; 0 = truncated exact rows per query, the cheap setting with ``landmark_rows``).
+      geodesic_mesh: ``name -> Mesh`` whose geodesics score target ``name`` (default the
+        dataset's mesh). For a copy that differs from a shape only by a rigid motion, a
+        uniform scale or the winding of its faces (the vertex order kept), the original's
+        geodesics are the same (scaled, and the error is normalised by sqrt(area)), so its
+        cached rows serve every such copy.
+      self_shapes: the shapes whose self-symmetry is scored (default every shape named in
+        ``pairs`` that has symmetric ground truth).
 
     Raises :class:`~dfmjax.errors.DfmError` naming the pair when its functional maps are not
     finite (the pairs scored before it keep their records).
@@ -82,7 +98,8 @@ def evaluate(
     n_parts, part = (jax.process_count(), jax.process_index()) if shard_processes else (1, 0)
     owner = dist.owner_of_targets(names, n_parts)
     my_pairs = [i for i, (_, b) in enumerate(pairs) if owner[b] == part]
-    my_shapes = [n for n in names if owner[n] == part and dataset.has_symmetry(n)]
+    self_set = set(names if self_shapes is None else self_shapes)
+    my_shapes = [n for n in names if owner[n] == part and n in self_set and dataset.has_symmetry(n)]
     stages = ["raw"] + (["zoomout"] if refine else [])
     pair_kinds = (("direct", "direct_ab"), ("symmetric", "symmetric_ab"))
     self_kinds = (("self_symmetry", "self_a"),)
@@ -94,7 +111,10 @@ def evaluate(
         store = PairRecords(records_dir, settings_digest(
             matcher.params, model=matcher.model.to_json(), k_refine=matcher.k_refine,
             zoomout_step=matcher.zoomout_step, refine=bool(refine), geodesics=geodesics, root=dataset.root,
-            maps=bool(save_maps), stages=stages, v=1))
+            maps=bool(save_maps), stages=stages, v=1,
+            **({} if landmark_rows is None else {"rows": np.asarray(landmark_rows).tolist()}),
+            **({} if geodesic_cutoff is None else {"cutoff": float(geodesic_cutoff)}),
+            **({} if geodesic_mesh is None else {"geo_src": [geodesic_mesh(n).name for n in names]})))
         for a, b, _ in jobs:
             rec = store.load(a, b)
             if rec is not None and all(st in rec for st in stages):
@@ -107,10 +127,17 @@ def evaluate(
         desc[n] = matcher.descriptors(prepared[n])
     geo = {}
 
+    geo_kw = {} if geodesic_cutoff is None else {"cutoff": float(geodesic_cutoff)}
+
     def geo_of(n):
-        if n not in geo:
-            geo[n] = GeodesicDistances(dataset.mesh(n), mode=geodesics, workers=workers)
-        return geo[n]
+        src = n if geodesic_mesh is None else geodesic_mesh(n).name
+        if src not in geo:
+            mesh = dataset.mesh(n) if geodesic_mesh is None else geodesic_mesh(n)
+            geo[src] = GeodesicDistances(mesh, mode=geodesics, workers=workers, **geo_kw)
+        return geo[src]
+
+    def gt(a, b, kind):
+        return dataset.ground_truth(a, b, kind, rows=landmark_rows)
 
     def match(job):
         a, b, kinds = job
@@ -128,7 +155,7 @@ def evaluate(
         rec = {}
         for stage, maps in (("raw", r.raw), ("zoomout", r.refined)):
             if stage in stages:
-                rec[stage] = {kind: (landmark_errors(maps[w], dataset.ground_truth(a, b, kind), geo_of(b)),
+                rec[stage] = {kind: (landmark_errors(maps[w], gt(a, b, kind), geo_of(b)),
                                      maps[w] if save_maps else None) for kind, w in kinds}
         if store is not None:
             store.save(a, b, rec)
@@ -222,10 +249,15 @@ def write_results(res: Dict, out: str, title: str, written: Optional[List[str]] 
 
 def make_validation_fn(cfg, dataset: ShapeDataset, k_refine: int = 0) -> Callable:
     """``fn(params, step) -> {"direct": .., "symmetric": .., "self_symmetry": ..}`` (raw, x100)
-    on ``cfg.n_val_pairs`` fixed pairs of the TRAINING split (never the test split)."""
+    on ``cfg.n_val_pairs`` fixed pairs of ``cfg.val_split`` (default: the training split;
+    never the test split)."""
+    from dfmjax.errors import DfmError
     from dfmjax.inference import Matcher
 
-    names = dataset.split(cfg.split)
+    which = getattr(cfg, "val_split", "") or cfg.split
+    if which == "test":
+        raise DfmError("validation never reads the test split (val_split='test')")
+    names = dataset.split(which)
     rng = np.random.default_rng(cfg.seed + 12345)
     idx = rng.choice(len(names), size=(cfg.n_val_pairs, 2))
     pairs = [(names[i], names[j if j != i else (j + 1) % len(names)]) for i, j in idx]

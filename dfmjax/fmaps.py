@@ -32,6 +32,8 @@ import jax.numpy as jnp
 __all__ = [
     "projection_matrix",
     "spectral_projection",
+    "project_with_pinv",
+    "RIDGE",
     "solve_fmap",
     "solve_fmaps_shared",
     "spd_solve",
@@ -91,6 +93,31 @@ def spectral_projection(feats: jax.Array, evecs: jax.Array, mask: Optional[jax.A
     return pinv @ feats
 
 
+def project_with_pinv(feats: jax.Array, pinv: jax.Array, mask: Optional[jax.Array] = None) -> jax.Array:
+    """:func:`spectral_projection` with the pseudo-inverse already computed, ``(k, D)``.
+
+    Args:
+      feats: ``(P, D)`` per-point descriptors.
+      pinv: ``(k, P)`` :func:`projection_matrix` of the shape's eigenvector rows
+        (precomputed once per shape: :func:`dfmjax.batching.shape_record`).
+      mask: ``(P,)``; padded rows have no effect (even non-finite ones).
+    """
+    feats = jnp.asarray(feats)
+    if mask is not None:
+        feats = jnp.where(jnp.asarray(mask)[:, None] > 0, feats, 0.0)
+    return jax.lax.stop_gradient(jnp.asarray(pinv, feats.dtype)) @ feats
+
+
+#: Ridge of the per-row systems, in units of the dtype's machine epsilon times the Gram
+#: matrix's mean eigenvalue: ``RIDGE * eps * trace(X X^T) / k_src`` (plus a tiny absolute
+#: floor) is added to the diagonal, so that rows with ``mu_tgt_i = mu_src_j`` (row 0 of
+#: every map, the diagonal of the self maps) stay solvable when the descriptors are
+#: rank-deficient (collapsed features) instead of turning into NaN. float32: about 1e-6 of
+#: the mean eigenvalue, a relative change of the learned FAUST_r maps of ~4e-5 (below the
+#: float32 solve's own error at their conditioning, ~7e3); float64: ~1e-15.
+RIDGE = 10.0
+
+
 @jax.custom_vjp
 def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
     """Batched solve ``a x = b`` for symmetric positive definite ``a (..., n, n)``, ``b (..., n, r)``.
@@ -133,6 +160,7 @@ def solve_fmaps_shared(
     """Several regularised maps sharing ``X`` and both spectra, in one batched solve.
 
     Each returned ``C`` minimises ``||C X - Y||^2 + lam ||C diag(mu_src) - diag(mu_tgt) C||^2``
+    (plus the tiny relative ridge :data:`RIDGE` that keeps rank-deficient rows solvable)
     for its own ``Y``; the ``k_tgt`` row systems are the same for all ``Y`` (they depend
     on ``X`` and the spectra only) and are solved once with several right-hand sides.
 
@@ -155,7 +183,10 @@ def solve_fmaps_shared(
     rhs = jnp.einsum("rid,jd->irj", Y, X)  # (k_tgt, r, k_src): X y_i for each Y
     reg = lam * _delta_sq(jnp.asarray(evals_src, X.dtype), jnp.asarray(evals_tgt, X.dtype))  # (k_tgt, k_src)
     eye = jnp.eye(k_src, dtype=X.dtype)
-    systems = gram[None, :, :] + reg[:, None, :] * eye[None, :, :]  # (k_tgt, k_src, k_src)
+    # ridge relative to the Gram matrix's mean eigenvalue (a constant for the gradient)
+    fi = jnp.finfo(X.dtype)
+    ridge = jax.lax.stop_gradient(RIDGE * fi.eps * jnp.trace(gram) / k_src + fi.tiny * 1e4)
+    systems = gram[None, :, :] + (reg[:, None, :] + ridge) * eye[None, :, :]  # (k_tgt, k_src, k_src)
     b = jnp.swapaxes(rhs, 1, 2)  # (k_tgt, k_src, r): the r right-hand sides are columns
     if method == "cholesky":
         # The systems are symmetric positive definite whenever X has full row

@@ -25,12 +25,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dfmjax.batching import basis_size, bucket, bucket_sizes
+from dfmjax.batching import basis_size, bucket, pad_sizes, preprocess_mesh
 from dfmjax.fmaps import SixMaps, six_fmaps
-from dfmjax.mesh import Mesh, total_area
+from dfmjax.mesh import Mesh
+from dfmjax.orientation import orient_mesh
 from dfmjax.model import ModelConfig, shape_descriptors, shape_record
 from dfmjax.pointmaps import p2p_from_fmap
-from dfmjax.spectral import laplacian_basis
 from dfmjax.zoomout import zoomout
 
 __all__ = ["Matcher", "PreparedShape", "MatchResult", "POINT_MAPS"]
@@ -116,7 +116,7 @@ class Matcher:
     @classmethod
     def from_checkpoint(cls, path: str, **kw) -> "Matcher":
         """Load the latest (or the given ``checkpoints/<step>``) checkpoint of a training workdir."""
-        from dfmjax.train import load_params
+        from dfmjax.checkpoint import load_params
 
         cfg, params, _ = load_params(path)
         return cls(cfg.model, params, **kw)
@@ -132,11 +132,13 @@ class Matcher:
 
     # ---- per shape ------------------------------------------------------------------------
     def prepare(self, mesh: Mesh) -> PreparedShape:
-        """Pre-process one shape (cached by content) and pad it to its bucket."""
-        scaled = mesh.replace(vertices=mesh.vertices / np.sqrt(total_area(mesh)))
-        basis = laplacian_basis(scaled, self._k_basis, use_cache=self.use_cache)
-        inputs = self._mod.preprocess(mesh, basis, self._bcfg)
-        sizes = bucket_sizes([self._mod.sizes(inputs)], self.quantum)
+        """Pre-process one shape (cached by content) and pad it to its bucket.
+
+        One eigensolve (unit-area mesh) serves the maps, ZoomOut and the backbone; only
+        point counts are bucketed (:func:`dfmjax.batching.pad_sizes`)."""
+        mesh = orient_mesh(mesh)
+        inputs, basis = preprocess_mesh(mesh, self.model, self._k_basis, use_cache=self.use_cache)
+        sizes = pad_sizes(self._mod, [self._mod.sizes(inputs)], self.quantum)
         record = shape_record(self._mod.pad(inputs, sizes), basis.evecs, basis.evals, self.model.k)
         n_pad = bucket(mesh.n_vertices, self.quantum)
         evecs = np.zeros((n_pad, self._k_basis), np.float32)
@@ -199,8 +201,31 @@ class Matcher:
         maps = SixMaps(*(np.asarray(m) for m in maps))
         return MatchResult(maps, cut(raw), cut(refined))
 
-    def match(self, mesh_a: Mesh, mesh_b: Mesh, which: Sequence[str] = POINT_MAPS, refine: bool = True) -> MatchResult:
-        """Match two meshes: six functional maps and the point maps (raw and refined)."""
+    def adapted(self, meshes: Sequence[Mesh], adapt=200, progress: bool = False) -> "Matcher":
+        """A matcher whose weights are fine-tuned on ``meshes`` (a pair or a collection) with
+        the unsupervised loss (test-time adaptation, :mod:`dfmjax.adapt`; no ground truth).
+
+        ``adapt``: the number of steps, or a :class:`dfmjax.adapt.AdaptConfig`. This
+        matcher is left as it is; the new one shares its compiled functions."""
+        import copy
+
+        from dfmjax.adapt import AdaptConfig, adapt_meshes
+
+        acfg = adapt if isinstance(adapt, AdaptConfig) else AdaptConfig(steps=adapt)
+        new = copy.copy(self)
+        new.params = adapt_meshes(self.model, self.params, [orient_mesh(m) for m in meshes], acfg,
+                                  progress=progress, use_cache=self.use_cache)
+        return new
+
+    def match(self, mesh_a: Mesh, mesh_b: Mesh, which: Sequence[str] = POINT_MAPS, refine: bool = True,
+              adapt=None) -> MatchResult:
+        """Match two meshes: six functional maps and the point maps (raw and refined).
+
+        ``adapt``: ``None`` (the weights as loaded), or steps / an
+        :class:`dfmjax.adapt.AdaptConfig` of test-time adaptation on this pair first
+        (:meth:`adapted`; the matcher's own weights are not changed)."""
+        if adapt:
+            return self.adapted([mesh_a, mesh_b], adapt).match(mesh_a, mesh_b, which, refine)
         return self.match_prepared(self.prepare(mesh_a), self.prepare(mesh_b), which, refine)
 
     def symmetry(self, mesh: Mesh, refine: bool = True) -> Tuple[np.ndarray, np.ndarray]:

@@ -10,7 +10,11 @@ A *shape record* (``dict[str, array]``) is the backbone's padded inputs plus
 
 * ``"fm_evecs"``: ``(P, k) float32`` eigenvectors at the feature points
   (``Phi[vertex_idx]``, zero on padded rows),
+* ``"fm_pinv"``: ``(k, P) float32`` their masked pseudo-inverse, precomputed once per
+  shape (used instead of an SVD in every step when present),
 * ``"fm_evals"``: ``(k,) float32`` eigenvalues (unit-area normalised shape).
+
+Records are built by :func:`dfmjax.batching.shape_record` (re-exported here).
 """
 
 from __future__ import annotations
@@ -23,8 +27,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dfmjax.batching import shape_record  # noqa: F401 - re-exported (the data layer builds records)
 from dfmjax.features import backbone_spec
-from dfmjax.fmaps import SixMaps, six_fmaps, spectral_projection
+from dfmjax.fmaps import SixMaps, project_with_pinv, six_fmaps, spectral_projection
 
 __all__ = ["ModelConfig", "init_params", "shape_features", "shape_descriptors", "pair_fmaps", "shape_record"]
 
@@ -86,7 +91,8 @@ def _net(cfg: ModelConfig):
 
 
 def _backbone_inputs(record: Dict[str, jax.Array]) -> Dict[str, jax.Array]:
-    return {k: v for k, v in record.items() if k not in ("fm_evecs", "fm_evals")}
+    """The record without the functional-map entries (``fm_*``: evecs, pinv, evals, orient)."""
+    return {k: v for k, v in record.items() if not k.startswith("fm_")}
 
 
 def init_params(key: jax.Array, cfg: ModelConfig, record: Dict[str, np.ndarray]) -> Dict[str, Any]:
@@ -110,8 +116,11 @@ def shape_features(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str, j
 def shape_descriptors(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str, jax.Array]):
     """Spectral descriptors ``(F̂1, F̂2)``, each ``(k, D)``, of one shape."""
     f1, f2 = shape_features(params, cfg, record)
-    ev = record["fm_evecs"][:, : cfg.k]
     m = record["mask"]
+    if "fm_pinv" in record:  # precomputed once per shape (dfmjax.batching.shape_record)
+        pinv = record["fm_pinv"][: cfg.k]
+        return project_with_pinv(f1, pinv, m), project_with_pinv(f2, pinv, m)
+    ev = record["fm_evecs"][:, : cfg.k]
     return spectral_projection(f1, ev, m), spectral_projection(f2, ev, m)
 
 
@@ -120,22 +129,3 @@ def pair_fmaps(params, cfg: ModelConfig, rec_m, rec_n) -> SixMaps:
     F1, F2 = shape_descriptors(params, cfg, rec_m)
     G1, G2 = shape_descriptors(params, cfg, rec_n)
     return six_fmaps(F1, F2, G1, G2, rec_m["fm_evals"][: cfg.k], rec_n["fm_evals"][: cfg.k], cfg.lam)
-
-
-def shape_record(padded_inputs: Dict[str, np.ndarray], evecs: np.ndarray, evals: np.ndarray, k: int) -> Dict[str, np.ndarray]:
-    """Add the spectral entries to one shape's padded backbone inputs.
-
-    Args:
-      padded_inputs: output of the backbone's ``pad`` (has ``vertex_idx`` and ``mask``).
-      evecs: ``(n, >=k)`` eigenvectors of the (unit-area) mesh.
-      evals: ``(>=k,)`` eigenvalues.
-    """
-    idx = np.asarray(padded_inputs["vertex_idx"], dtype=np.int64)
-    mask = np.asarray(padded_inputs["mask"], dtype=np.float32)
-    ev = np.asarray(evecs[:, :k], dtype=np.float32)[np.clip(idx, 0, len(evecs) - 1)] * mask[:, None]
-    # vertex_to_point (n,) lives on mesh vertices, not feature points: point maps come
-    # from the functional maps on the full eigenbasis, so the network never needs it.
-    out = {k: v for k, v in padded_inputs.items() if k != "vertex_to_point"}
-    out["fm_evecs"] = ev
-    out["fm_evals"] = np.asarray(evals[:k], dtype=np.float32)
-    return out

@@ -26,6 +26,7 @@ __all__ = [
     "check_output_dir",
     "basis_need",
     "check_vertex_counts",
+    "resolve_checkpoint",
     "check_checkpoint",
     "zoomout_seconds",
     "slow_zoomout_warning",
@@ -131,8 +132,14 @@ def _steps(ckpt_dir: str) -> List[int]:
     return sorted(int(d) for d in os.listdir(ckpt_dir) if d.isdigit() and os.path.isdir(os.path.join(ckpt_dir, d)))
 
 
-def _resolve(path: str, flag: str) -> Tuple[str, str, int]:
-    """``(workdir, step folder, step)`` of a workdir (latest step) or a ``checkpoints/<step>`` path."""
+def resolve_checkpoint(path: str, flag: str = "--checkpoint") -> Tuple[str, str, int]:
+    """``(workdir, step folder, step)`` of a workdir (latest step) or a ``checkpoints/<step>`` path.
+
+    Only looks at files (no JAX, no orbax), so a missing or mistyped checkpoint is refused at
+    once: no such folder, no such step (naming the steps there are), no or unreadable
+    ``config.json``, no committed step."""
+    if not path:
+        raise problem("missing flag", flag, "a training workdir is required")
     p = os.path.abspath(path)
     if not os.path.exists(p):
         parent = os.path.dirname(p)
@@ -146,8 +153,14 @@ def _resolve(path: str, flag: str) -> Tuple[str, str, int]:
     if (os.path.basename(os.path.dirname(p)) == "checkpoints" and os.path.basename(p).isdigit()
             and not os.path.isfile(os.path.join(p, "config.json"))):
         return os.path.dirname(os.path.dirname(p)), p, int(os.path.basename(p))
-    if not os.path.isfile(os.path.join(p, "config.json")):
+    cfg_path = os.path.join(p, "config.json")
+    if not os.path.isfile(cfg_path):
         raise problem("not a dfmjax checkpoint", flag, f"{path}: no config.json (pass the training workdir)")
+    try:
+        with open(cfg_path) as f:
+            json.load(f)
+    except (OSError, ValueError) as e:
+        raise problem("unreadable training config", cfg_path, f"not valid JSON ({e})") from None
     have = _steps(os.path.join(p, "checkpoints"))
     if not have:
         raise problem("no checkpoint yet", flag, f"{path}: the workdir holds no committed checkpoint step")
@@ -236,7 +249,13 @@ def check_checkpoint(path: str, flag: str = "--checkpoint"):
     """
     if not path:
         raise problem("missing flag", flag, "a training workdir is required")
-    workdir, step_dir, step = _resolve(path, flag)
+    workdir, step_dir, step = resolve_checkpoint(path, flag)
+    try:  # the checkpoint module's own validation (commit markers, shapes, finite weights)
+        from dfmjax.checkpoint import load_params as validated_load
+    except ImportError:
+        validated_load = None
+    if validated_load is not None:
+        return validated_load(step_dir)
     _check_markers(step_dir, step, flag)
     from dfmjax.train import load_params
 

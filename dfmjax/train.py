@@ -5,19 +5,30 @@ Determinism and exact resumption come from deriving everything random from
 ``numpy.random.default_rng([seed, s])`` and the augmentation key is
 ``jax.random.fold_in(PRNGKey(seed), s)``. A run killed after its checkpoint at
 step ``s`` and restarted in the same workdir therefore replays steps ``s+1...``
-exactly as the uninterrupted run would.
+exactly as the uninterrupted run would (``history.jsonl`` is cut back to step ``s``
+on resume, so no step is recorded twice).
+
+Speed: the whole training bank is put on the device once (:func:`device_bank`) and
+the jit-compiled step (:func:`make_bank_step`) receives only the step's ``(B, 2)``
+pair indices and gathers the records itself; the step compiles once per run.
+
+Faults: every step reports whether its loss and gradients are finite; a non-finite
+step's update is not applied (the parameters and optimiser state stay those of the
+step before) and the run stops with :class:`TrainingDiverged` naming the step.
+
+Checkpoint I/O lives in :mod:`dfmjax.checkpoint` (``load_params`` and friends are
+re-exported here for existing callers).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import faulthandler
 import json
 import os
 import sys
 import threading
 import time
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Optional
 
 import jax
 import jax.numpy as jnp
@@ -26,57 +37,22 @@ import optax
 
 from dfmjax.batching import ShapeBank, build_bank
 from dfmjax.cache import atomic_write_text
+from dfmjax.checkpoint import committed_steps, fault_point, load_params, manager, read_config, restore_checkpoint, save_checkpoint, write_config
 from dfmjax.errors import DfmError
 from dfmjax.fmaps import SixMaps
 from dfmjax.losses import batched_spectral_loss
-from dfmjax.model import ModelConfig, init_params, pair_fmaps
+from dfmjax.model import init_params, pair_fmaps
+from dfmjax.train_config import TrainConfig
 
-__all__ = ["TrainConfig", "gt_six_maps", "make_optimizer", "make_train_step", "train_step_fn", "sample_pairs", "train"]
+__all__ = ["TrainConfig", "TrainingDiverged", "gt_six_maps", "make_optimizer", "make_train_step", "train_step_fn",
+           "bank_step_fn", "make_bank_step", "device_bank", "step_pairs", "sample_pairs", "batch_for_step", "train",
+           "load_params", "check_workdir", "history_span_s"]
+
+_manager = manager  # the old private name (tests, scripts)
 
 
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """A training run. The defaults are the paper's (Section 3.2; docs/method.md §3).
-
-    Attributes:
-      model: network and functional-map layer.
-      data_root: dataset root in the off+vts layout.
-      split: which split to draw training pairs from.
-      batch_pairs: shape pairs per step (paper: 4).
-      steps: optimisation steps (paper: 10,000).
-      lr, lr_end: Adam learning rate, decayed exponentially from lr to lr_end over ``steps``.
-      seed: the one seed everything random derives from.
-      augment: random rotation about the up axis + anisotropic scaling.
-      n_val_pairs: training-split pairs scored periodically (never the test split).
-    """
-
-    model: ModelConfig = ModelConfig()
-    data_root: str = "../shared/data/FAUST_r"
-    split: str = "train"
-    batch_pairs: int = 4
-    steps: int = 10_000
-    lr: float = 1e-3
-    lr_end: float = 1e-4
-    seed: int = 0
-    augment: bool = True
-    n_val_pairs: int = 4
-
-    def to_dict(self) -> Dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["model"] = json.loads(self.model.to_json())
-        return d
-
-    @staticmethod
-    def from_dict(d: Dict[str, Any]) -> "TrainConfig":
-        d = dict(d)
-        d["model"] = ModelConfig.from_json(json.dumps(d["model"]))
-        return TrainConfig(**d)
-
-    def identity(self) -> Dict[str, Any]:
-        """What must match for a workdir to be resumed (data_root compared by path)."""
-        d = self.to_dict()
-        d["data_root"] = os.path.abspath(d["data_root"])
-        return d
+class TrainingDiverged(DfmError, FloatingPointError):
+    """A training step produced a non-finite loss or gradient (its update was not applied)."""
 
 
 def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
@@ -94,7 +70,13 @@ def sample_pairs(n_shapes: int, batch_pairs: int, seed: int, step: int) -> np.nd
 
 
 def _lstsq_fmap(A_tgt: jax.Array, A_src: jax.Array) -> jax.Array:
-    """``pinv(A_tgt) @ A_src`` for ``(L, k)`` landmark eigenvector matrices (normal equations)."""
+    """``pinv(A_tgt) @ A_src`` for ``(L, k)`` landmark eigenvector matrices (normal equations).
+
+    A row that is zero on either side (a masked landmark, :func:`dfmjax.batching.build_bank`)
+    is left out on both sides: a real eigenvector row is never all zero (the first
+    eigenvector is a non-zero constant)."""
+    keep = (jnp.any(A_tgt != 0, axis=1) & jnp.any(A_src != 0, axis=1)).astype(A_tgt.dtype)[:, None]
+    A_tgt, A_src = A_tgt * keep, A_src * keep
     G = A_tgt.T @ A_tgt
     return jnp.linalg.solve(G + 1e-8 * jnp.eye(G.shape[0]), A_tgt.T @ A_src)
 
@@ -102,7 +84,8 @@ def _lstsq_fmap(A_tgt: jax.Array, A_src: jax.Array) -> jax.Array:
 def gt_six_maps(lm_m, sym_m, lm_n, sym_n) -> SixMaps:
     """Ground-truth six maps of one pair from eigenvectors at landmarks (docs/method.md §3, Ground truth).
 
-    ``lm_x``: ``(L, k)`` = Phi_x[x.vts]; ``sym_x``: ``(L, k)`` = Phi_x[x.sym.vts].
+    ``lm_x``: ``(L, k)`` = Phi_x[x.vts]; ``sym_x``: ``(L, k)`` = Phi_x[x.sym.vts]; rows of
+    masked landmarks are zero and enter no map.
     """
     return SixMaps(
         direct_mn=_lstsq_fmap(lm_n, lm_m),
@@ -119,6 +102,8 @@ def make_loss_fn(cfg: TrainConfig) -> Callable:
     mcfg = cfg.model
     mod = mcfg.backbone_module()
     bcfg = mcfg.backbone_config()
+    if not cfg.supervised:
+        return _unsupervised_loss_fn(cfg)
 
     def loss_fn(params, rec_m, rec_n, gt: SixMaps, key):
         if cfg.augment:
@@ -136,112 +121,153 @@ def make_loss_fn(cfg: TrainConfig) -> Callable:
     return loss_fn
 
 
-def train_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
-    """The (not yet compiled) step ``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss)``.
+def _unsupervised_loss_fn(cfg: TrainConfig) -> Callable:
+    """``loss(params, rec_m, rec_n, gt, key)`` of :mod:`dfmjax.unsupervised` (``gt`` is unused)."""
+    from dfmjax.model import shape_features
+    from dfmjax.unsupervised import UnsupervisedConfig, pair_terms, weighted_total
 
-    ``lm`` is the tuple ``(lm_m, sym_m, lm_n, sym_n)`` of ``(B, L, k)`` landmark eigenvectors.
-    """
+    mcfg = cfg.model
+    mod = mcfg.backbone_module()
+    bcfg = mcfg.backbone_config()
+    ucfg = UnsupervisedConfig.from_items(cfg.loss_cfg)
+
+    def loss_fn(params, rec_m, rec_n, gt, key):
+        del gt
+        b = rec_m["mask"].shape[0]
+        k_aug, k_loss = jax.random.split(key)
+        if cfg.augment:
+            keys = jax.random.split(k_aug, 2 * b)
+            rec_m = jax.vmap(lambda r, k: mod.augment(r, k, bcfg))(rec_m, keys[:b])
+            rec_n = jax.vmap(lambda r, k: mod.augment(r, k, bcfg))(rec_n, keys[b:])
+
+        def one(rm, rn, k):
+            fm, fn = shape_features(params, mcfg, rm), shape_features(params, mcfg, rn)
+            _, terms = pair_terms(fm, fn, rm, rn, mcfg.k, mcfg.lam, ucfg, k)
+            return weighted_total(terms, ucfg)
+
+        return jnp.mean(jax.vmap(one)(rec_m, rec_n, jax.random.split(k_loss, b)))
+
+    return loss_fn
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
+
+
+def _guarded_update(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
+    """``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss, finite)``.
+
+    ``finite``: the loss and every gradient are finite; when not, the returned parameters
+    and optimiser state are the inputs (the update is refused inside the step)."""
     loss_fn = make_loss_fn(cfg)
 
-    def step(params, opt_state, rec_m, rec_n, lm, key):
-        gt = jax.vmap(gt_six_maps)(*lm)
+    def update(params, opt_state, rec_m, rec_n, lm, key):
+        gt = jax.vmap(gt_six_maps)(*lm) if cfg.supervised else None
         loss, grads = jax.value_and_grad(loss_fn)(params, rec_m, rec_n, gt, key)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, loss
+        finite = jnp.isfinite(loss) & _all_finite(grads)
+        updates, new_opt = optimizer.update(grads, opt_state, params)
+        new_params = optax.apply_updates(params, updates)
+        keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+        return (jax.tree_util.tree_map(keep, new_params, params), jax.tree_util.tree_map(keep, new_opt, opt_state),
+                loss, finite)
+
+    return update
+
+
+def train_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
+    """The (not yet compiled) step ``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss)``
+    on host batches (:func:`batch_for_step`); a non-finite step leaves the state unchanged.
+
+    ``lm`` is the tuple ``(lm_m, sym_m, lm_n, sym_n)`` of ``(B, L, k)`` landmark eigenvectors
+    (``()`` for the unsupervised loss). :func:`bank_step_fn` is the faster form used by :func:`train`.
+    """
+    update = _guarded_update(cfg, optimizer)
+
+    def step(params, opt_state, rec_m, rec_n, lm, key):
+        return update(params, opt_state, rec_m, rec_n, lm, key)[:3]
 
     return step
 
 
 def make_train_step(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
-    """:func:`train_step_fn`, jit-compiled (one device; see
-    :func:`dfmjax.distributed.make_sharded_train_step` for a mesh)."""
+    """:func:`train_step_fn`, jit-compiled (one device)."""
     return jax.jit(train_step_fn(cfg, optimizer))
 
 
+def bank_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
+    """The (not yet compiled) step on a device-resident bank.
+
+    ``(params, opt_state, bank, idx, key) -> (params, opt_state, loss, finite)`` with
+    ``bank`` from :func:`device_bank` (``{"records": {name: (S, ...)}, "lm": (lm, sym) or ()}``),
+    ``idx (B, 2) int32`` the step's pairs (:func:`step_pairs`) and ``key`` the step's key.
+    The records of the pairs are gathered inside the step; ``finite`` is False when the
+    loss or a gradient is not finite, and then the state is returned unchanged.
+    """
+    update = _guarded_update(cfg, optimizer)
+
+    def step(params, opt_state, bank, idx, key):
+        im, in_ = idx[:, 0], idx[:, 1]
+        rec_m = jax.tree_util.tree_map(lambda a: a[im], bank["records"])
+        rec_n = jax.tree_util.tree_map(lambda a: a[in_], bank["records"])
+        if cfg.supervised:
+            lm_all, sym_all = bank["lm"]
+            lm = (lm_all[im], sym_all[im], lm_all[in_], sym_all[in_])
+        else:
+            lm = ()
+        return update(params, opt_state, rec_m, rec_n, lm, key)
+
+    return step
+
+
+def make_bank_step(cfg: TrainConfig, optimizer: optax.GradientTransformation, mesh=None) -> Callable:
+    """:func:`bank_step_fn` jit-compiled: for one device, or sharded over ``mesh``
+    (:func:`dfmjax.distributed.make_sharded_train_step`: the pair indices split over the
+    ``"data"`` axis, everything else replicated)."""
+    fn = bank_step_fn(cfg, optimizer)
+    if mesh is None:
+        return jax.jit(fn)
+    from dfmjax import distributed as dist
+
+    if cfg.batch_pairs % mesh.size:
+        raise DfmError(f"batch_pairs={cfg.batch_pairs} is not divisible by the mesh's {mesh.size} devices")
+    return dist.make_sharded_train_step(fn, mesh, n_args=5, batch_args=(3,), n_out=4)
+
+
+def device_bank(bank: ShapeBank, cfg: TrainConfig, mesh=None) -> Dict[str, Any]:
+    """The bank's arrays on the device, once (``mesh``: replicated on every device of it)."""
+    tree = {"records": dict(bank.records), "lm": (bank.lm_evecs, bank.sym_evecs) if cfg.supervised else ()}
+    if cfg.supervised and bank.lm_evecs is None:
+        raise DfmError("supervised training needs a bank with ground truth (build_bank(..., with_gt=True))")
+    if mesh is None:
+        return jax.device_put(tree)
+    from dfmjax import distributed as dist
+
+    return dist.replicate(tree, mesh)
+
+
+def step_pairs(n_shapes: int, cfg: TrainConfig, step: int, rows: Optional[slice] = None) -> np.ndarray:
+    """``(B, 2) int32`` bank indices of step ``step``'s pairs (``rows``: this process's share)."""
+    idx = sample_pairs(n_shapes, cfg.batch_pairs, cfg.seed, step).astype(np.int32)
+    return idx if rows is None else idx[rows]
+
+
 def batch_for_step(bank: ShapeBank, cfg: TrainConfig, step: int, rows: Optional[slice] = None):
-    """The host arrays of one step: records of M and N and landmark eigenvectors.
+    """The host arrays of one step: records of M and N and landmark eigenvectors
+    (for :func:`train_step_fn`; :func:`train` gathers on the device instead).
 
     ``rows``: only these pairs of the step's batch (a process's share in a multi-process run).
     """
-    idx = sample_pairs(len(bank.names), cfg.batch_pairs, cfg.seed, step)
-    if rows is not None:
-        idx = idx[rows]
+    idx = step_pairs(len(bank.names), cfg, step, rows)
     rec_m, rec_n = bank.take(idx[:, 0]), bank.take(idx[:, 1])
+    if not cfg.supervised:
+        return rec_m, rec_n, ()
     lm = (bank.lm_evecs[idx[:, 0]], bank.sym_evecs[idx[:, 0]], bank.lm_evecs[idx[:, 1]], bank.sym_evecs[idx[:, 1]])
     return rec_m, rec_n, lm
 
 
 # ---------------------------------------------------------------------------------------
-# Checkpoints (orbax, atomic: orbax writes a temporary directory and renames it)
-# ---------------------------------------------------------------------------------------
-def _manager(workdir: str, keep: int = 2):
-    import orbax.checkpoint as ocp
-
-    return ocp.CheckpointManager(
-        os.path.join(os.path.abspath(workdir), "checkpoints"),
-        options=ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, enable_async_checkpointing=False),
-    )
-
-
-def save_checkpoint(mngr, step: int, params, opt_state) -> None:
-    import orbax.checkpoint as ocp
-
-    mngr.save(step, args=ocp.args.StandardSave({"params": params, "opt_state": opt_state}), force=True)
-    mngr.wait_until_finished()
-
-
-def restore_checkpoint(mngr, step: int, params_like, opt_state_like):
-    import orbax.checkpoint as ocp
-
-    abstract = jax.tree_util.tree_map(
-        lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype) if hasattr(x, "shape") else x,
-        {"params": params_like, "opt_state": opt_state_like},
-    )
-    out = mngr.restore(step, args=ocp.args.StandardRestore(abstract))
-    return out["params"], out["opt_state"]
-
-
-def load_params(checkpoint: str):
-    """Load ``(TrainConfig, params)`` from a workdir (latest step) or a ``checkpoints/<step>`` dir."""
-    import orbax.checkpoint as ocp
-
-    path = os.path.abspath(checkpoint)
-    workdir = path
-    step = None
-    # a "<workdir>/checkpoints/<step>" folder (not a workdir that happens to sit in a folder named checkpoints)
-    if (os.path.basename(os.path.dirname(path)) == "checkpoints" and os.path.basename(path).isdigit()
-            and not os.path.isfile(os.path.join(path, "config.json"))):
-        workdir, step = os.path.dirname(os.path.dirname(path)), int(os.path.basename(path))
-    cfg_path = os.path.join(workdir, "config.json")
-    if not os.path.isfile(cfg_path):
-        raise DfmError(f"{checkpoint}: not a dfmjax checkpoint (no config.json in {workdir})")
-    try:
-        with open(cfg_path) as f:
-            cfg = TrainConfig.from_dict(json.load(f))
-    except Exception as e:
-        raise DfmError(f"{cfg_path}: unreadable training config ({e})") from None
-    mngr = _manager(workdir)
-    step = mngr.latest_step() if step is None else step
-    if step is None:
-        raise DfmError(f"{checkpoint}: workdir holds no checkpoint yet")
-    from dfmjax import distributed as dist
-
-    try:
-        if dist.is_multiprocess():  # every process restores alike, onto its own device
-            restored = dist.restore_on_local_device(mngr, step)
-        else:
-            try:
-                restored = mngr.restore(step, args=ocp.args.StandardRestore())
-            except ValueError:  # saved on another device topology (a mesh, several processes)
-                restored = dist.restore_on_local_device(mngr, step)
-    except Exception as e:
-        raise DfmError(f"{checkpoint}: cannot restore step {step} ({type(e).__name__}: {e})") from None
-    params = jax.tree_util.tree_map(jnp.asarray, restored["params"])
-    return cfg, params, step
-
-
-# ---------------------------------------------------------------------------------------
-# The loop
+# The workdir
 # ---------------------------------------------------------------------------------------
 class _Watchdog:
     """Exit the process (status 3) if no step finishes for ``timeout`` seconds (a hung XLA run)."""
@@ -267,24 +293,68 @@ class _Watchdog:
                 os._exit(3)
 
 
+def _workdir_state(workdir: str, cfg: TrainConfig) -> str:
+    """``"new"`` (no config.json), ``"resume"`` (same config), ``"replace"`` (another config
+    but no checkpoint to continue: the run never got going); refuses another config with checkpoints."""
+    if not os.path.isfile(os.path.join(workdir, "config.json")):
+        return "new"
+    try:
+        old = read_config(workdir).identity()
+    except DfmError:
+        old = None
+    new = cfg.identity()
+    if old == new:
+        return "resume"
+    if not committed_steps(os.path.join(workdir, "checkpoints")):
+        return "replace"
+    if old is None:
+        raise DfmError(f"{workdir}: its config.json cannot be read but the workdir holds checkpoints; "
+                       "use a new --workdir")
+    diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    raise DfmError(
+        f"{workdir}: holds a run with a different config (differs in: {', '.join(diff)}); "
+        "use a new --workdir or the same config to resume"
+    )
+
+
 def check_workdir(workdir: str, cfg: TrainConfig) -> None:
-    """Write the config into a new workdir, or refuse a different one in an existing workdir."""
-    path = os.path.join(workdir, "config.json")
-    if os.path.isfile(path):
-        with open(path) as f:
-            old = TrainConfig.from_dict(json.load(f)).identity()
-        new = cfg.identity()
-        if old != new:
-            diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-            raise DfmError(
-                f"{workdir}: holds a run with a different config (differs in: {', '.join(diff)}); "
-                "use a new --workdir or the same config to resume"
-            )
-    else:
-        os.makedirs(workdir, exist_ok=True)
-        atomic_write_text(path, json.dumps(cfg.to_dict(), indent=2, sort_keys=True))
+    """Write the config into a new workdir (or one whose run never checkpointed), or refuse a
+    different one in a workdir with checkpoints."""
+    if _workdir_state(workdir, cfg) != "resume":
+        write_config(workdir, cfg)
 
 
+def _check_loop_args(cfg: TrainConfig, ckpt_every: int, log_every: int, val_every: int, stop_at: Optional[int]) -> None:
+    for name, v in (("ckpt_every", ckpt_every), ("log_every", log_every), ("val_every", val_every)):
+        if not isinstance(v, (int, np.integer)) or v < 1:
+            raise DfmError(f"bad training argument ({name}): {v!r} must be an integer >= 1")
+    if stop_at is not None and not 1 <= stop_at <= cfg.steps:
+        raise DfmError(f"bad training argument (stop_at): {stop_at} must be in 1..{cfg.steps} (the run's steps)")
+
+
+def _cut_history(path: str, last_step: int) -> None:
+    """Drop the records of steps after ``last_step`` (logged after the checkpoint a resume starts from)."""
+    if not os.path.isfile(path):
+        return
+    keep, dropped = [], False
+    with open(path) as f:
+        for line in f:
+            try:
+                rec = json.loads(line)
+            except ValueError:  # a line cut by a kill
+                dropped = True
+                continue
+            if int(rec.get("step", 0)) <= last_step:
+                keep.append(json.dumps(rec) + "\n")
+            else:
+                dropped = True
+    if dropped:
+        atomic_write_text(path, "".join(keep))
+
+
+# ---------------------------------------------------------------------------------------
+# The loop
+# ---------------------------------------------------------------------------------------
 def train(
     cfg: TrainConfig,
     workdir: str,
@@ -301,6 +371,9 @@ def train(
 ):
     """Train (or resume) a run in ``workdir``; returns ``(params, history)``.
 
+    ``config.json`` is written only once the arguments are checked, the bank is built and
+    the parameters are initialised, so a rejected run leaves no config behind.
+
     Args:
       stop_at: stop after this step (for tests of kill-and-resume); default ``cfg.steps``.
       val_fn: ``val_fn(params, step) -> dict`` of validation figures, called every ``val_every``
@@ -309,59 +382,71 @@ def train(
         (:mod:`dfmjax.distributed`); default: on when ``jax.device_count() > 1``. Every
         process of a multi-process run (``jax.distributed``) calls ``train`` alike; each
         feeds only its rows of every batch, process 0 alone logs and writes the history.
+
+    Raises:
+      TrainingDiverged: a step's loss or gradient was not finite (that update was not applied).
     """
     from dfmjax import distributed as dist
     from dfmjax.datasets import ShapeDataset
 
+    _check_loop_args(cfg, ckpt_every, log_every, val_every, stop_at)
     mesh = dist.resolve_data_parallel(data_parallel, cfg.batch_pairs)
     primary = dist.is_primary()
     if log is None:
         log = (lambda s: print(s, file=sys.stderr, flush=True)) if primary else (lambda s: None)
-    check_workdir(workdir, cfg)
+    state = _workdir_state(workdir, cfg)  # refuses a different config before any work
     if bank is None:
         ds = ShapeDataset(cfg.data_root)
-        bank = build_bank(ds, ds.split(cfg.split), cfg.model, progress=progress)
+        bank = build_bank(ds, ds.split(cfg.split), cfg.model, progress=progress,
+                          with_gt=cfg.supervised, with_orient=not cfg.supervised)
     if len(bank.names) < 2:
         raise DfmError(f"{cfg.data_root}: training needs at least two shapes in split {cfg.split!r}")
     optimizer = make_optimizer(cfg)
     rec0 = {k: v[0] for k, v in bank.records.items()}
     params = init_params(jax.random.PRNGKey(cfg.seed), cfg.model, rec0)
     opt_state = optimizer.init(params)
-    mngr = _manager(workdir)
+    history_path = os.path.join(workdir, "history.jsonl")
+    if state != "resume" and primary:
+        write_config(workdir, cfg)
+        if state == "replace" and os.path.isfile(history_path):
+            os.remove(history_path)  # the records of a run with another config that never checkpointed
+    mngr = manager(workdir)
     start = 0
     if mngr.latest_step() is not None:
         start = int(mngr.latest_step())
-        if mesh is None:
-            params, opt_state = restore_checkpoint(mngr, start, params, opt_state)
-        else:
-            params, opt_state = dist.restore_replicated(mngr, start, params, opt_state, mesh)
+        params, opt_state = restore_checkpoint(mngr, start, params, opt_state, mesh)
         log(f"resumed from step {start} in {workdir}")
-    if mesh is None:
-        step_fn = make_train_step(cfg, optimizer)
-        rows = None
-    else:
-        step_fn = dist.make_sharded_train_step(cfg, optimizer, mesh)
+    if primary:
+        _cut_history(history_path, start)
+    step_fn = make_bank_step(cfg, optimizer, mesh)
+    dbank = device_bank(bank, cfg, mesh)
+    rows = None
+    if mesh is not None:
         params, opt_state = dist.replicate((params, opt_state), mesh)
         rows = dist.process_rows(cfg.batch_pairs, mesh)
         log(f"data-parallel: {cfg.batch_pairs} pairs/step over {mesh.size} devices "
             f"({jax.process_count()} process(es)); this process feeds pairs {rows.start}..{rows.stop - 1}")
     base_key = jax.random.PRNGKey(cfg.seed)
     last = stop_at if stop_at is not None else cfg.steps
-    history_path = os.path.join(workdir, "history.jsonl")
     dog = _Watchdog(watchdog_s)
     t0, s0 = time.time(), start
     loss = float("nan")
+    n_shapes = len(bank.names)
     try:
         for step in range(start + 1, last + 1):
-            rec_m, rec_n, lm = batch_for_step(bank, cfg, step, rows)
-            if mesh is not None:
-                rec_m, rec_n, lm = dist.shard_batch((rec_m, rec_n, lm), mesh, cfg.batch_pairs)
-            params, opt_state, loss_j = step_fn(params, opt_state, rec_m, rec_n, lm, jax.random.fold_in(base_key, step))
+            idx = step_pairs(n_shapes, cfg, step, rows)
+            idx = jnp.asarray(idx) if mesh is None else dist.shard_batch(idx, mesh, cfg.batch_pairs)
+            params, opt_state, loss_j, finite = step_fn(params, opt_state, dbank, idx, jax.random.fold_in(base_key, step))
+            if not bool(finite):  # every step: the update was refused inside the step
+                bad = float(loss_j)
+                what = f"loss {bad}" if not np.isfinite(bad) else "a gradient"
+                raise TrainingDiverged(
+                    f"training diverged (step {step}): {what} is not finite; that update was not applied "
+                    f"(last checkpoint: step {mngr.latest_step() or 'none'})")
             dog.beat()
+            fault_point("step", step)
             if step % log_every == 0 or step == last or step == start + 1:
                 loss = float(loss_j)
-                if not np.isfinite(loss):
-                    raise FloatingPointError(f"loss became {loss} at step {step}")
                 rate = (step - s0) / max(time.time() - t0, 1e-9)
                 eta = (last - step) / max(rate, 1e-9)
                 log(f"step {step}/{last}  loss {loss:.4f}  {rate:.2f} steps/s  ETA {eta / 60:.1f} min")
@@ -369,7 +454,7 @@ def train(
                     _append(history_path, {"step": step, "loss": loss, "time": time.time()})
             if val_fn is not None and primary and (step % val_every == 0 or step == last):
                 figures = val_fn(params if mesh is None else dist.to_host(params), step)
-                log(f"step {step}  validation (train-split pairs): " + ", ".join(f"{k} {v:.2f}" for k, v in figures.items()))
+                log(f"step {step}  validation ({cfg.val_split or cfg.split} pairs): " + ", ".join(f"{k} {v:.2f}" for k, v in figures.items()))
                 _append(history_path, {"step": step, "val": figures})
             if step % ckpt_every == 0 or step == last:
                 if mesh is None:

@@ -94,16 +94,10 @@ def main(argv):
     from dfmjax import preflight
 
     cli.start(argv, FLAGS.cache_dir)
-    check_flags()  # before JAX starts: a bad flag or output location costs nothing
-    from dfmjax import distributed
-
-    distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)  # before any JAX use
-    import jax
-
+    # before JAX starts: flags, output locations, the checkpoint's files, the dataset
+    check_flags()
+    preflight.resolve_checkpoint(FLAGS.checkpoint)
     from dfmjax.datasets import ShapeDataset
-    from dfmjax.evaluation import evaluate, write_results
-    from dfmjax.inference import Matcher
-    from dfmjax.records import PairRecords
 
     ds = ShapeDataset(FLAGS.data_root)
     pairs = ds.pairs(FLAGS.pairs)
@@ -113,6 +107,15 @@ def main(argv):
     if FLAGS.max_pairs:
         pairs = pairs[: FLAGS.max_pairs]
     check_dataset(ds, pairs)
+    from dfmjax import distributed
+
+    distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)  # before any JAX use
+    import jax
+
+    from dfmjax.evaluation import evaluate, write_results
+    from dfmjax.inference import Matcher
+    from dfmjax.records import PairRecords
+
     cfg, params, step = preflight.check_checkpoint(FLAGS.checkpoint)
     k = cfg.model.k
     if 0 < FLAGS.k_refine <= k:

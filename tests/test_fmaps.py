@@ -316,3 +316,64 @@ def test_loss_gradient_matches_finite_differences(rng):
         argnums=0,
     ))(*[jnp.asarray(r, jnp.float32) for r in raw])
     np.testing.assert_allclose(np.asarray(g32), g0, rtol=1e-2, atol=1e-3 * float(np.abs(g0).max()))
+
+
+# ---------------------------------------------------------------- ridge and precomputed projection
+
+
+def _collapsed_cases(rng, n=20):
+    """Rank-deficient descriptor matrices (collapsed features: a few directions only, any scale)."""
+    for _ in range(n):
+        r = int(rng.integers(1, 6))
+        f = rng.standard_normal((K, r)) @ rng.standard_normal((r, D)) * 10 ** rng.uniform(-3, 3)
+        ev = np.r_[0.0, np.sort(rng.uniform(1.0, 300.0, K - 1))]
+        yield jnp.asarray(f, jnp.float32), jnp.asarray(ev, jnp.float32), jnp.asarray(ev * rng.uniform(0.9, 1.1), jnp.float32)
+
+
+def _n_non_finite(six, cases):
+    bad = 0
+    for f, ev_m, ev_n in cases:
+        out = six(f, 0.3 * f, f, 0.3 * f, ev_m, ev_n, 1e-3)
+        bad += not all(bool(jnp.isfinite(o).all()) for o in out)
+    return bad
+
+
+def test_ridge_keeps_collapsed_features_finite(monkeypatch):
+    """Rows with Delta mu = 0 are unregularised: rank-deficient descriptors gave NaN maps
+    without the ridge (checked here too, so the test can fail) and none with it."""
+    monkeypatch.setattr(fmaps, "RIDGE", 0.0)
+    assert _n_non_finite(jax.jit(lambda *a: fmaps.six_fmaps(*a)), _collapsed_cases(np.random.default_rng(7))) > 0
+    monkeypatch.undo()
+    assert fmaps.RIDGE > 0
+    assert _n_non_finite(jax.jit(lambda *a: fmaps.six_fmaps(*a)), _collapsed_cases(np.random.default_rng(7))) == 0
+    # all-zero descriptors and the gradient through a collapsed solve stay finite
+    f, ev_m, ev_n = next(_collapsed_cases(np.random.default_rng(3)))
+    z = jnp.zeros_like(f)
+    assert all(bool(jnp.isfinite(o).all()) for o in fmaps.six_fmaps(z, z, z, z, ev_m, ev_n, 1e-3))
+    g = jax.grad(lambda x: sum(jnp.sum(o) for o in fmaps.six_fmaps(x, 0.5 * x, x, x, ev_m, ev_n, 1e-3)))(f)
+    assert bool(jnp.isfinite(g).all())
+
+
+def test_ridge_leaves_full_rank_maps_essentially_unchanged(rng, monkeypatch):
+    X = jnp.asarray(rng.standard_normal((K, 2 * D)), jnp.float32)
+    Y = jnp.asarray(rng.standard_normal((K, 2 * D)), jnp.float32)
+    ev = jnp.asarray(_evals(rng), jnp.float32)
+    with_ridge = np.asarray(fmaps.solve_fmap(X, Y, ev, ev, 1e-3))
+    monkeypatch.setattr(fmaps, "RIDGE", 0.0)
+    without = np.asarray(jax.jit(lambda *a: fmaps.solve_fmap(*a))(X, Y, ev, ev, 1e-3))
+    assert np.abs(with_ridge - without).max() <= 1e-4 * np.abs(without).max()
+
+
+def test_precomputed_pinv_equals_projection(rng):
+    from dfmjax.batching import pinv_rows
+
+    P = 57
+    ev = rng.standard_normal((P, K))
+    mask = (np.arange(P) < 50).astype(np.float32)
+    feats = rng.standard_normal((P, D)).astype(np.float32)
+    feats[50:] = np.nan  # padded rows never matter
+    pinv = pinv_rows(ev, mask)
+    assert pinv.shape == (K, P) and pinv.dtype == np.float32 and np.all(pinv[:, 50:] == 0)
+    ref = fmaps.spectral_projection(jnp.asarray(feats), jnp.asarray(ev, jnp.float32), jnp.asarray(mask))
+    got = fmaps.project_with_pinv(jnp.asarray(feats), jnp.asarray(pinv), jnp.asarray(mask))
+    np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-4, atol=1e-4)

@@ -18,7 +18,7 @@ LAYERS = {
     "differentiable": ["features", "fmaps", "losses", "unsupervised", "pointmaps", "zoomout"],
     "assembly": ["model", "train_config", "train", "checkpoint", "distributed", "adapt", "inference",
                  "records", "evaluation", "preflight", "viz", "baselines", "comparison", "robustness", "reporting",
-                 "pretrained", "cli_match"],
+                 "pretrained", "cli_match", "generalisation"],
 }
 ORDER = list(LAYERS)
 LAYER_OF = {m: layer for layer, mods in LAYERS.items() for m in mods}

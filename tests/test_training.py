@@ -54,6 +54,23 @@ def _losses(wd):
         return [r["loss"] for r in map(json.loads, f) if "loss" in r]
 
 
+def _gt_fmap_error(ds, pairs, k, kind):
+    """Mean error of the point maps read off the ground-truth k x k functional maps (numpy/KD-tree,
+    independent of the library's point-map code)."""
+    from scipy.spatial import cKDTree
+
+    from dfmjax.geodesic import GeodesicDistances
+    from dfmjax.metrics import map_error
+
+    errs = []
+    for a, b in pairs:
+        C_ba = ds.gt_fmap(b, a, kind, k)
+        emb_b = ds.basis(b, k).evecs[:, :k] @ C_ba.T
+        p2p_ab = cKDTree(emb_b).query(ds.basis(a, k).evecs[:, :k])[1]
+        errs.append(map_error(p2p_ab, ds.ground_truth(a, b, kind), GeodesicDistances(ds.mesh(b))))
+    return float(np.mean(errs))
+
+
 def test_training_lowers_loss_and_errors(family, cfg, bank, trained):
     wd, params = trained
     losses = _losses(wd)
@@ -64,10 +81,19 @@ def test_training_lowers_loss_and_errors(family, cfg, bank, trained):
     r1 = evaluate(Matcher(cfg.model, params, k_refine=0), family, pairs, refine=False, progress=False)["raw"]
     print("untrained", {k: round(r0[k], 2) for k in ("direct", "symmetric", "self_symmetry")})
     print("trained  ", {k: round(r1[k], 2) for k in ("direct", "symmetric", "self_symmetry")})
-    # XYZ-input random features already align the (upright) generated shapes fairly
-    # well directly; the left-right maps are what an untrained network cannot do.
-    # (seen: direct 5.16 -> 4.68, symmetric 63 -> 5.6, self-symmetry 60 -> 4.0 after 120 steps)
-    assert r1["direct"] < 0.95 * r0["direct"], (r0["direct"], r1["direct"])
+    # XYZ-input random features already align the (upright) generated shapes fairly well
+    # directly, so the untrained direct map is no failure to beat by a fixed ratio. What the
+    # method must do is pull every map towards its ground truth (the loss is ||C - C_gt||²):
+    # the direct map must close a clear part of the gap between the untrained map and the
+    # k-dimensional ground-truth map's own point map (the best a k = 20 map can be read as),
+    # and the left-right maps, which an untrained (or single-Siamese) network cannot do at
+    # all, must come down to a few times that level.
+    # (seen, generator v2: direct 5.01 -> 4.46 with the ground truth's map at 2.71, i.e. 24%
+    # of the gap closed; symmetric 62.3 -> 5.8, self-symmetry 59.0 -> 4.5, after 120 steps)
+    floor = _gt_fmap_error(family, pairs, cfg.model.k, "direct")
+    closed = (r0["direct"] - r1["direct"]) / (r0["direct"] - floor)
+    print(f"direct: ground-truth k={cfg.model.k} map {floor:.2f}; gap closed {closed:.0%}")
+    assert closed > 0.15, (r0["direct"], r1["direct"], floor)
     for kind in ("symmetric", "self_symmetry"):
         assert r1[kind] < 0.3 * r0[kind], (kind, r0[kind], r1[kind])
 

@@ -90,6 +90,8 @@ class DiffusionNetConfig:
       t_init: ``(t_min, t_max)``: initial diffusion times, log-spaced over channels.
       up_axis: vertical axis for augmentation (FAUST_r: 1 = y).
       aug_rotate: random rotation about ``up_axis`` in :func:`augment`.
+      aug_so3: random rotation uniform over SO(3) instead (for xyz input on shapes
+        that may come in any orientation); overrides ``aug_rotate``.
       aug_scale: anisotropic scaling by factors in ``[1 - s, 1 + s]`` per axis.
       gradient_mode: how the gradient of the diffused features is applied.
         ``"spectral"`` (default, fastest on CPU): the diffused features lie in
@@ -115,6 +117,7 @@ class DiffusionNetConfig:
     t_init: tuple = (1e-4, 1e-1)
     up_axis: int = 1
     aug_rotate: bool = True
+    aug_so3: bool = False
     aug_scale: float = 0.1
     gradient_mode: str = "spectral"
     point_cloud: bool = False
@@ -179,10 +182,15 @@ def _wks_of(evals, evecs, cfg):
 def preprocess(mesh: Mesh, basis=None, cfg: DiffusionNetConfig = CPU_CONFIG) -> Dict[str, np.ndarray]:
     """Unpadded DiffusionNet inputs of one mesh (numpy; the parts are cached on disk).
 
-    The mesh is scaled to unit total area and centred; the network's own
-    eigenbasis (``cfg.k_eig`` pairs) and gradient operator are computed on that
-    normalised mesh. ``basis`` (the fmap basis of the caller, any scale) is not
-    needed and only checked for a matching vertex count.
+    The mesh is scaled to unit total area and centred (``xyz``, and the gradient
+    operator, which only sees edge vectors and normals). The eigenbasis is the caller's:
+    ``basis`` (the functional-map basis of the same mesh, at any scale and
+    translation, with at least ``cfg.k_eig`` pairs) is brought to unit area (eigenvalues
+    times the area, eigenvectors times its square root, mass divided by it; the Laplacian
+    does not see translations) and its first ``k_eig`` pairs are used as they are, so a
+    shape is eigen-decomposed once and the network diffuses with the very eigenvectors
+    the maps are expressed in. Without a (large enough) basis, one is computed here on
+    the normalised mesh.
 
     Returns:
       the dict documented in the module docstring, without padding or mask.
@@ -192,10 +200,17 @@ def preprocess(mesh: Mesh, basis=None, cfg: DiffusionNetConfig = CPU_CONFIG) -> 
     if cfg.point_cloud:
         return preprocess_points(mesh.vertices, cfg)
     m = normalize_area(mesh)
-    b = laplacian_basis(m, cfg.k_eig)
+    if basis is not None and basis.k >= cfg.k_eig:
+        area = float(np.sum(basis.mass))
+        evals = np.asarray(basis.evals[: cfg.k_eig]) * area
+        evecs = np.asarray(basis.evecs[:, : cfg.k_eig]) * np.sqrt(area)
+        mass = np.asarray(basis.mass) / area
+    else:
+        b = laplacian_basis(m, cfg.k_eig)
+        evals, evecs, mass = b.evals, b.evecs, b.mass
     op = mesh_operators(m)
-    wks = _wks_of(b.evals, b.evecs, cfg) if "wks" in cfg.input else None
-    return _assemble(m.vertices, b.mass, b.evals, b.evecs, op, wks, cfg)
+    wks = _wks_of(evals, evecs, cfg) if "wks" in cfg.input else None
+    return _assemble(m.vertices, mass, evals, evecs, op, wks, cfg)
 
 
 def preprocess_points(points: np.ndarray, cfg: DiffusionNetConfig = CPU_CONFIG) -> Dict[str, np.ndarray]:
@@ -359,8 +374,23 @@ class Backbone(nn.Module):
 # ----------------------------------------------------------------------------- augmentation
 
 
+def random_rotation(key: jax.Array) -> jax.Array:
+    """A ``(3, 3) float32`` rotation drawn uniformly (Haar measure) from SO(3).
+
+    From a uniformly random unit quaternion (four Gaussians, normalised)."""
+    q = jax.random.normal(key, (4,))
+    q = q / jnp.linalg.norm(q)
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ], dtype=jnp.float32)
+
+
 def augment(inputs: Dict[str, jax.Array], key: jax.Array, cfg: DiffusionNetConfig = CPU_CONFIG):
-    """Random rotation about ``cfg.up_axis`` and anisotropic scaling of ``xyz`` (pure, jit-able).
+    """Random rotation (about ``cfg.up_axis``, or over SO(3) with ``cfg.aug_so3``) and
+    anisotropic scaling of ``xyz`` (pure, jit-able).
 
     Only ``xyz`` changes: the gradient operator is expressed in per-vertex
     tangent frames, which rotate with the shape, so it is unchanged by the
@@ -369,7 +399,9 @@ def augment(inputs: Dict[str, jax.Array], key: jax.Array, cfg: DiffusionNetConfi
     """
     k1, k2 = jax.random.split(key)
     xyz = inputs["xyz"]
-    if cfg.aug_rotate:
+    if cfg.aug_so3:
+        xyz = xyz @ random_rotation(k1).astype(xyz.dtype).T
+    elif cfg.aug_rotate:
         th = jax.random.uniform(k1, (), minval=0.0, maxval=2 * jnp.pi)
         c, s = jnp.cos(th), jnp.sin(th)
         a, b = [ax for ax in range(3) if ax != cfg.up_axis]

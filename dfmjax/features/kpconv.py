@@ -83,6 +83,7 @@ __all__ = [
     "Backbone",
     "preprocess",
     "sizes",
+    "padded_sizes",
     "pad",
     "augment",
     "calibrate",
@@ -582,6 +583,28 @@ def preprocess(mesh: Mesh, basis: Any = None, cfg: KPConvConfig = PAPER, use_cac
 def sizes(inputs: Dict[str, np.ndarray]) -> Dict[str, int]:
     """Sizes of the paddable axes (``p``, ``p1``.., ``h0``.., ``g0``.., ``n``)."""
     return _pyr.pyramid_sizes(inputs)
+
+
+def _is_width(key: str) -> bool:
+    return len(key) > 1 and key[0] in "hg" and key[1:].isdigit()
+
+
+def padded_sizes(sizes_list: Sequence[Dict[str, int]], quantum: int = 256) -> Dict[str, int]:
+    """Common padded sizes of several shapes' pyramids.
+
+    Point counts (``p``, ``p1``.., ``n``) are rounded up to multiples of ``quantum`` (few
+    distinct sizes, few compilations). Neighbourhood and pooling widths (``h0``..,
+    ``g0``..) are not counts of points: they take the largest width among the shapes, which
+    with calibrated ``neighbor_limits`` / ``pool_limits`` is exactly the limit (every row has
+    that many columns), never a bucket: the convolution's cost grows linearly in them (a
+    width of 256 instead of 38 costs 7x, with identical outputs).
+    """
+    keys = set().union(*[s.keys() for s in sizes_list])
+    out = {}
+    for key in sorted(keys):
+        m = max(int(s.get(key, 0)) for s in sizes_list)
+        out[key] = m if _is_width(key) else int(-(-m // quantum) * quantum)
+    return out
 
 
 def pad(inputs: Dict[str, np.ndarray], sizes: Dict[str, int]) -> Dict[str, np.ndarray]:

@@ -1,0 +1,69 @@
+r"""Carve a sub-collection out of a dataset root, with its own train/test split.
+
+  python experiments/make_subset.py --data_root ../shared/data/TOSCA_animals \
+      --train horse0,horse5,horse6,horse7 --test horse10,horse14,horse15,horse17 \
+      --out runs/horses_clean
+
+writes ``<out>/shapes/`` with symbolic links to the named meshes and their ``corres/``
+files (nothing is copied, the source stays read-only), ``<out>/train.txt`` and
+``<out>/test.txt``, so that ``train.py`` / ``evaluate.py`` read it like any dataset root
+(``split="train"``, ``--pairs test``). Names are checked before anything is written.
+"""
+
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from absl import flags
+
+from dfmjax import cli
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("data_root", None, "Source dataset root. Required.")
+flags.DEFINE_list("train", [], "Training shape names.")
+flags.DEFINE_list("test", [], "Test shape names.")
+flags.DEFINE_string("out", None, "Output root (created; must be empty or hold an earlier subset). Required.")
+
+
+def main(argv):
+    from dfmjax import preflight
+    from dfmjax.cache import atomic_write_text
+    from dfmjax.datasets import ShapeDataset
+
+    cli.start(argv, None)
+    for f in ("data_root", "out"):
+        if not getattr(FLAGS, f):
+            raise preflight.problem("missing flag", f"--{f}", "required")
+    if not FLAGS.train or not FLAGS.test:
+        raise preflight.problem("missing flag", "--train/--test", "name at least one shape in each")
+    both = set(FLAGS.train) & set(FLAGS.test)
+    if both:
+        raise preflight.problem("bad split", "--train/--test", f"in both: {', '.join(sorted(both))}")
+    ds = ShapeDataset(FLAGS.data_root)
+    names = list(FLAGS.train) + list(FLAGS.test)
+    missing = [n for n in names if n not in ds.names]
+    if missing:
+        raise preflight.problem("unknown shape", FLAGS.data_root, f"no shape named {', '.join(missing)}")
+    preflight.check_output_dir(FLAGS.out, "--out")
+    shapes = os.path.join(FLAGS.out, "shapes")
+    os.makedirs(os.path.join(shapes, "corres"), exist_ok=True)
+
+    def link(src, dst):
+        if os.path.lexists(dst):
+            os.remove(dst)
+        os.symlink(os.path.abspath(src), dst)
+
+    for n in names:
+        path = ds.mesh_path(n)
+        link(path, os.path.join(shapes, os.path.basename(path)))
+        for f in os.listdir(ds.corres_dir):
+            if f.split(".")[0] == n:
+                link(os.path.join(ds.corres_dir, f), os.path.join(shapes, "corres", f))
+    atomic_write_text(os.path.join(FLAGS.out, "train.txt"), "".join(n + "\n" for n in FLAGS.train))
+    atomic_write_text(os.path.join(FLAGS.out, "test.txt"), "".join(n + "\n" for n in FLAGS.test))
+    print(f"wrote {FLAGS.out}: {len(FLAGS.train)} training and {len(FLAGS.test)} test shapes (links to {ds.mesh_dir})")
+
+
+if __name__ == "__main__":
+    cli.run(main)

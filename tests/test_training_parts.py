@@ -1,0 +1,166 @@
+"""Parts of training not covered end to end elsewhere: the ground truth of all six maps, the
+validation function, and a short KPConv run through ``train`` and ``Matcher``."""
+
+import os
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from dfmjax import synthetic
+from dfmjax.batching import build_bank
+from dfmjax.datasets import ShapeDataset
+from dfmjax.errors import DfmError
+from dfmjax.model import ModelConfig
+from dfmjax.train import TrainConfig, gt_six_maps, train
+
+K = 12
+
+
+@pytest.fixture(scope="module")
+def family(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("family"))
+    synthetic.write_family(root, n_train=4, n_test=2, seed=3, n_subdiv=1)
+    return ShapeDataset(root)
+
+
+@pytest.fixture(scope="module")
+def masked(family, tmp_path_factory):
+    """The family with a few landmark lines marked as placeholders (as a cut perturbation does)."""
+    root = str(tmp_path_factory.mktemp("masked") / "fam")
+    shutil.copytree(family.root, root)
+    corres = os.path.join(root, "shapes", "corres")
+    rng = np.random.default_rng(0)
+    for i, name in enumerate(family.names[:3]):
+        n = len(family.landmarks(name))
+        for suffix in (".mask", ".sym.mask"):
+            keep = rng.random(n) > (0.2 if i == 0 else 0.05)
+            with open(os.path.join(corres, name + suffix), "w") as f:
+                f.write("".join(f"{int(k)}\n" for k in keep))
+    return ShapeDataset(root)
+
+
+def _rows(ds, name, sym):
+    """``Phi[x.vts]`` (or ``x.sym.vts``) on the first K eigenvectors, zero on masked lines."""
+    idx = ds.sym_landmarks(name) if sym else ds.landmarks(name)
+    rows = ds.basis(name, K).evecs[idx, :K]
+    return np.where(ds.landmark_mask(name, sym=sym)[:, None], rows, 0.0).astype(np.float32)
+
+
+@pytest.mark.parametrize("which", ["clean", "masked"])
+def test_gt_six_maps_equal_the_datasets_ground_truth_maps(family, masked, which):
+    """All six maps of the training ground truth against ShapeDataset.gt_fmap (numpy least squares
+    on the landmark pairs of each map's kind, masked lines dropped): the same maps."""
+    ds = family if which == "clean" else masked
+    M, N = ds.names[0], ds.names[1]
+    gt = gt_six_maps(*(jax.numpy.asarray(_rows(ds, n, s)) for n, s in ((M, False), (M, True), (N, False), (N, True))))
+    expect = {
+        "direct_mn": ds.gt_fmap(M, N, "direct", K),
+        "direct_nm": ds.gt_fmap(N, M, "direct", K),
+        "symmetric_mn": ds.gt_fmap(M, N, "symmetric", K),
+        "symmetric_nm": ds.gt_fmap(N, M, "symmetric", K),
+        "self_m": ds.gt_fmap(M, M, "self_symmetry", K),
+        "self_n": ds.gt_fmap(N, N, "self_symmetry", K),
+    }
+    for field, C in expect.items():
+        got = np.asarray(getattr(gt, field))
+        assert got.shape == (K, K)
+        np.testing.assert_allclose(got, C, atol=2e-3 * np.abs(C).max(), err_msg=field)
+    # the maps differ from each other: the kinds are not mixed up
+    assert np.abs(expect["direct_mn"] - expect["symmetric_mn"]).max() > 0.1
+    if which == "masked":
+        assert not ds.landmark_mask(M).all()
+
+
+@pytest.mark.parametrize("which", ["clean", "masked"])
+def test_gt_six_maps_of_the_bank_rows(family, masked, which):
+    """The training bank's ground-truth rows (masked lines included) give gt_six_maps the same maps
+    as the dataset's ground truth: what training actually fits."""
+    ds = family if which == "clean" else masked
+    cfg = ModelConfig("diffusionnet", (("preset", "cpu"), ("width", 8), ("n_blocks", 1), ("k_eig", 16)), k=K)
+    names = ds.names[:2]
+    bank = build_bank(ds, names, cfg, progress=False)
+    gt = gt_six_maps(bank.lm_evecs[0], bank.sym_evecs[0], bank.lm_evecs[1], bank.sym_evecs[1])
+    for field, (a, b, kind) in (("direct_mn", (0, 1, "direct")), ("symmetric_nm", (1, 0, "symmetric")),
+                                ("self_m", (0, 0, "self_symmetry"))):
+        C = ds.gt_fmap(names[a], names[b], kind, K)
+        np.testing.assert_allclose(np.asarray(getattr(gt, field)), C, atol=2e-3 * np.abs(C).max(), err_msg=field)
+
+
+# --------------------------------------------------------------------------- validation
+
+
+TINY_DN = ModelConfig("diffusionnet", (("preset", "cpu"), ("width", 8), ("n_blocks", 1), ("out_dim", 8),
+                                      ("k_eig", 16)), k=K)
+
+
+def test_make_validation_fn_scores_fixed_training_pairs(family, monkeypatch):
+    from dfmjax import evaluation
+    from dfmjax.model import init_params
+
+    cfg = TrainConfig(model=TINY_DN, data_root=family.root, steps=1, n_val_pairs=3, seed=5)
+    seen = []
+    real = evaluation.evaluate
+
+    def spy(matcher, dataset, pairs, **kw):
+        seen.append((list(pairs), matcher.params, kw.get("refine")))
+        return real(matcher, dataset, pairs, **kw)
+
+    monkeypatch.setattr(evaluation, "evaluate", spy)
+    fn = evaluation.make_validation_fn(cfg, family)
+    bank = build_bank(family, family.names[:1], cfg.model, with_gt=False, progress=False)
+    rec = {k: v[0] for k, v in bank.records.items()}
+    p1 = init_params(jax.random.PRNGKey(1), cfg.model, rec)
+    p2 = init_params(jax.random.PRNGKey(2), cfg.model, rec)
+    r1, r2 = fn(p1, 10), fn(p2, 20)
+    for r in (r1, r2):
+        assert set(r) == {"direct", "symmetric", "self_symmetry"} and all(np.isfinite(v) for v in r.values())
+    (pairs1, params1, refine1), (pairs2, params2, _) = seen
+    assert pairs1 == pairs2 and len(pairs1) == 3  # the same pairs at every validation
+    train_split = set(family.split("train"))
+    assert all(a in train_split and b in train_split and a != b for a, b in pairs1)  # never the test split
+    assert params1 is p1 and params2 is p2 and refine1 is False  # the parameters it is handed, raw maps
+    assert r1 != r2
+    with pytest.raises(DfmError, match="test split"):
+        evaluation.make_validation_fn(TrainConfig(model=TINY_DN, data_root=family.root, n_val_pairs=2,
+                                                  **({"val_split": "test"} if "val_split" in
+                                                     TrainConfig.__dataclass_fields__ else {"split": "test"})),
+                                      family)
+
+
+# --------------------------------------------------------------------------- KPConv end to end
+
+
+TINY_KP = ModelConfig("kpconv", (("first_subsampling_dl", 0.08), ("num_levels", 3), ("first_features", 8),
+                                 ("out_dim", 6), ("num_kernel_points", 15)), k=K)
+
+
+def test_kpconv_trains_checkpoints_and_matches(family, tmp_path):
+    """A few KPConv steps through ``train`` (loss finite, weights move, checkpoint written), then the
+    checkpoint through ``Matcher``: all six maps, point maps of the right lengths and range."""
+    from dfmjax.inference import Matcher
+    from dfmjax.train import load_params
+
+    cfg = TrainConfig(model=TINY_KP, data_root=family.root, steps=4, batch_pairs=2, lr=1e-2, n_val_pairs=0)
+    bank = build_bank(family, family.split("train"), cfg.model, progress=False)
+    wd = str(tmp_path / "kp")
+    logs = []
+    params, hist = train(cfg, wd, ckpt_every=2, log_every=1, bank=bank, progress=False, log=logs.append)
+    losses = [r["loss"] for r in hist if "loss" in r] if isinstance(hist, list) else []
+    assert all(np.isfinite(losses)) and len(losses) >= 1
+    cfg2, loaded, step = load_params(wd)
+    assert step == 4 and cfg2.model.backbone == "kpconv"
+    for x, y in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(loaded)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    matcher = Matcher.from_checkpoint(wd, k_refine=16)
+    a, b = family.split("test")
+    ma, mb = family.mesh(a), family.mesh(b)
+    r = matcher.match(ma, mb)
+    for name, n_src, n_tgt in (("direct_ab", ma, mb), ("symmetric_ab", ma, mb), ("self_a", ma, ma)):
+        for maps in (r.raw, r.refined):
+            p = np.asarray(maps[name])
+            assert p.shape == (n_src.n_vertices,) and p.min() >= 0 and p.max() < n_tgt.n_vertices
+    for field in ("direct_mn", "direct_nm", "symmetric_mn", "symmetric_nm", "self_m", "self_n"):
+        C = np.asarray(getattr(r.fmaps, field))
+        assert C.shape == (K, K) and np.isfinite(C).all()
