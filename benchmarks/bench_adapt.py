@@ -51,13 +51,14 @@ def main():
     from dfmjax.checkpoint import load_params
     from dfmjax.datasets import ShapeDataset
     from dfmjax.train import device_bank, make_bank_step, make_optimizer
+    from dfmjax.unsupervised import orientation_tensor
 
     cfg, params, step = load_params(args.checkpoint)
     ds = ShapeDataset(args.data_root)
     names = args.pair.split(",")
     meshes = [ds.mesh(n) for n in names]
     t0 = time.time()
-    bank = bank_from_meshes(meshes, cfg.model, with_orient=True)
+    bank = bank_from_meshes(meshes, cfg.model, orient_fn=orientation_tensor)
     prepare_s = time.time() - t0
 
     # the first step alone (compilation), then the rest

@@ -36,6 +36,7 @@ from dfmjax.mesh import Mesh
 from dfmjax.model import ModelConfig
 from dfmjax.train import TrainingDiverged, device_bank, make_bank_step, make_optimizer, step_pairs
 from dfmjax.train_config import TrainConfig
+from dfmjax.unsupervised import orientation_tensor
 
 __all__ = ["AdaptConfig", "adapt_train_config", "adapt", "adapt_meshes", "save_adapted"]
 
@@ -87,7 +88,7 @@ def adapt(model: ModelConfig, params, bank: ShapeBank, acfg: AdaptConfig = Adapt
       model: the network's config (the checkpoint's ``cfg.model``).
       params: its parameters (not modified; a new tree is returned).
       bank: the shapes, with ``fm_orient`` (:func:`dfmjax.batching.bank_from_meshes`, or
-        :func:`dfmjax.batching.build_bank` with ``with_gt=False, with_orient=True``).
+        :func:`dfmjax.batching.build_bank` with ``with_gt=False, orient_fn=orientation_tensor``).
       acfg: steps, learning rate, pairs per step, loss options.
       progress: a progress bar on stderr.
       return_state: also return the optimiser state (to write an adapted checkpoint).
@@ -102,7 +103,7 @@ def adapt(model: ModelConfig, params, bank: ShapeBank, acfg: AdaptConfig = Adapt
         raise DfmError("test-time adaptation needs at least two shapes (a pair or a collection)")
     if "fm_orient" not in bank.records:
         raise DfmError("test-time adaptation needs the shapes' orientation tensors "
-                       "(build the bank with with_orient=True)")
+                       "(build the bank with orient_fn=dfmjax.unsupervised.orientation_tensor)")
     tcfg = adapt_train_config(model, acfg)
     optimizer = make_optimizer(tcfg)
     opt_state = optimizer.init(params)
@@ -129,7 +130,7 @@ def adapt(model: ModelConfig, params, bank: ShapeBank, acfg: AdaptConfig = Adapt
 def adapt_meshes(model: ModelConfig, params, meshes: Sequence[Mesh], acfg: AdaptConfig = AdaptConfig(),
                  progress: bool = False, use_cache: bool = True):
     """:func:`adapt` on in-memory meshes (a pair or a collection); returns the adapted params."""
-    bank = bank_from_meshes(meshes, model, with_orient=True, progress=progress, use_cache=use_cache)
+    bank = bank_from_meshes(meshes, model, orient_fn=orientation_tensor, progress=progress, use_cache=use_cache)
     return adapt(model, params, bank, acfg, progress=progress)[0]
 
 

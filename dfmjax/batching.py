@@ -183,7 +183,7 @@ def _landmark_rows(dataset, name: str, kb: int, k: int, sym: bool) -> np.ndarray
     return np.where(mask[:, None], rows, 0.0).astype(np.float32)
 
 
-def _assemble_bank(names: Sequence[str], raw, meshes, cfg, sizes=None, with_orient: bool = False) -> ShapeBank:
+def _assemble_bank(names: Sequence[str], raw, meshes, cfg, sizes=None, orient_fn=None) -> ShapeBank:
     """Pad and stack pre-processed shapes ``raw = [(inputs, basis), ...]`` (no ground truth)."""
     mod = cfg.backbone_module()
     if sizes is None:
@@ -191,24 +191,23 @@ def _assemble_bank(names: Sequence[str], raw, meshes, cfg, sizes=None, with_orie
     records = []
     for mesh, (inp, basis) in zip(meshes, raw):
         rec = shape_record(mod.pad(inp, sizes), basis.evecs, basis.evals, cfg.k)
-        if with_orient:
-            from dfmjax.unsupervised import orientation_tensor
-
-            rec["fm_orient"] = orientation_tensor(mesh(), basis.evecs[:, : cfg.k], basis.mass)
+        if orient_fn is not None:
+            rec["fm_orient"] = np.asarray(orient_fn(mesh(), basis.evecs[:, : cfg.k], basis.mass), np.float32)
         records.append(rec)
     return ShapeBank(list(names), stack_records(records), dict(sizes))
 
 
 def build_bank(dataset, names: Sequence[str], cfg, with_gt: bool = True, sizes=None,
-               progress: bool = True, k_basis: int = 0, with_orient: bool = False) -> ShapeBank:
+               progress: bool = True, k_basis: int = 0, orient_fn=None) -> ShapeBank:
     """Pre-process, pad and stack shapes (numpy; cached per shape by content).
 
     ``with_gt``: also the landmark eigenvectors of the ground truth (supervised training);
     the rows of landmarks that a shape's ``.mask`` / ``.sym.mask`` marks as placeholders
     are zero, and :func:`dfmjax.train.gt_six_maps` leaves a row out of a pair's maps
     when it is zero on either side. Without it no correspondence file is opened.
-    ``with_orient``: also ``fm_orient (k, k, k)``, each shape's orientation tensor
-    (:func:`dfmjax.unsupervised.orientation_tensor`; the unsupervised loss needs it).
+    ``orient_fn``: ``(mesh, evecs (n, k), mass (n,)) -> (k, k, k)``, each shape's orientation
+    tensor ``fm_orient`` (the unsupervised loss needs it; pass
+    :func:`dfmjax.unsupervised.orientation_tensor`, which lives above this layer).
     """
     from tqdm import tqdm
 
@@ -217,7 +216,7 @@ def build_bank(dataset, names: Sequence[str], cfg, with_gt: bool = True, sizes=N
     for n in tqdm(list(names), desc="pre-processing shapes", disable=not progress, file=sys.stderr):
         raw.append(preprocess_shape(dataset, n, cfg, kb))
     meshes = [functools.partial(dataset.mesh, n) for n in names]
-    bank = _assemble_bank(names, raw, meshes, cfg, sizes, with_orient)
+    bank = _assemble_bank(names, raw, meshes, cfg, sizes, orient_fn)
     if with_gt:
         lm = np.stack([_landmark_rows(dataset, n, kb, cfg.k, sym=False) for n in names])
         sym = np.stack([_landmark_rows(dataset, n, kb, cfg.k, sym=True) for n in names])
@@ -225,7 +224,7 @@ def build_bank(dataset, names: Sequence[str], cfg, with_gt: bool = True, sizes=N
     return bank
 
 
-def bank_from_meshes(meshes: Sequence[Mesh], cfg, with_orient: bool = True, progress: bool = False,
+def bank_from_meshes(meshes: Sequence[Mesh], cfg, orient_fn=None, progress: bool = False,
                      use_cache: bool = True, k_basis: int = 0) -> ShapeBank:
     """A bank of in-memory meshes (no dataset, no ground truth): for test-time adaptation
     (:mod:`dfmjax.adapt`). Names are ``mesh.name`` (made unique by position when they clash)."""
@@ -237,4 +236,4 @@ def bank_from_meshes(meshes: Sequence[Mesh], cfg, with_orient: bool = True, prog
     names = [m.name or f"shape{i}" for i, m in enumerate(meshes)]
     if len(set(names)) < len(names):
         names = [f"{i}:{n}" for i, n in enumerate(names)]
-    return _assemble_bank(names, raw, [functools.partial(lambda m: m, m) for m in meshes], cfg, None, with_orient)
+    return _assemble_bank(names, raw, [functools.partial(lambda m: m, m) for m in meshes], cfg, None, orient_fn)

@@ -247,10 +247,16 @@ def write_results(res: Dict, out: str, title: str, written: Optional[List[str]] 
     return pngs
 
 
-def make_validation_fn(cfg, dataset: ShapeDataset, k_refine: int = 0) -> Callable:
+def make_validation_fn(cfg, dataset: ShapeDataset, k_refine: int = 0, n_landmarks: int = 500) -> Callable:
     """``fn(params, step) -> {"direct": .., "symmetric": .., "self_symmetry": ..}`` (raw, x100)
     on ``cfg.n_val_pairs`` fixed pairs of ``cfg.val_split`` (default: the training split;
-    never the test split)."""
+    never the test split).
+
+    Scored on ``n_landmarks`` fixed template rows (0: all) with truncated exact geodesic
+    rows, so that a validation of an early, poor model (whose errors reach far beyond any
+    local geodesic cutoff) costs seconds, not minutes of full geodesic rows."""
+    from dfmjax.datasets import landmark_subset
+
     from dfmjax.errors import DfmError
     from dfmjax.inference import Matcher
 
@@ -264,9 +270,14 @@ def make_validation_fn(cfg, dataset: ShapeDataset, k_refine: int = 0) -> Callabl
 
     matcher = Matcher(cfg.model, None, k_refine=k_refine)  # compiled once, parameters swapped in
 
+    rows = None
+    if n_landmarks:
+        rows = landmark_subset(len(dataset.landmarks(names[0])), n_landmarks, seed=0)
+
     def fn(params, step):
         matcher.params = params
-        res = evaluate(matcher, dataset, pairs, refine=False, progress=False)
+        res = evaluate(matcher, dataset, pairs, refine=False, progress=False, landmark_rows=rows,
+                       geodesic_cutoff=0.0 if n_landmarks else None)
         return {k: res["raw"][k] for k in ("direct", "symmetric", "self_symmetry")}
 
     return fn

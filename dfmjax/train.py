@@ -43,6 +43,7 @@ from dfmjax.fmaps import SixMaps
 from dfmjax.losses import batched_spectral_loss
 from dfmjax.model import init_params, pair_fmaps
 from dfmjax.train_config import TrainConfig
+from dfmjax.unsupervised import orientation_tensor
 
 __all__ = ["TrainConfig", "TrainingDiverged", "gt_six_maps", "make_optimizer", "make_train_step", "train_step_fn",
            "bank_step_fn", "make_bank_step", "device_bank", "step_pairs", "sample_pairs", "batch_for_step", "train",
@@ -398,7 +399,7 @@ def train(
     if bank is None:
         ds = ShapeDataset(cfg.data_root)
         bank = build_bank(ds, ds.split(cfg.split), cfg.model, progress=progress,
-                          with_gt=cfg.supervised, with_orient=not cfg.supervised)
+                          with_gt=cfg.supervised, orient_fn=None if cfg.supervised else orientation_tensor)
     if len(bank.names) < 2:
         raise DfmError(f"{cfg.data_root}: training needs at least two shapes in split {cfg.split!r}")
     optimizer = make_optimizer(cfg)

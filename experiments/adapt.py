@@ -82,10 +82,12 @@ def main(argv):
 
     from dfmjax.adapt import AdaptConfig, adapt, save_adapted
     from dfmjax.batching import build_bank
+    from dfmjax.unsupervised import orientation_tensor
 
     acfg = AdaptConfig(steps=FLAGS.steps, lr=FLAGS.lr, batch_pairs=FLAGS.batch_pairs, seed=FLAGS.seed)
     t0 = time.time()
-    bank = build_bank(ds, names, cfg.model, with_gt=False, with_orient=True, progress=FLAGS.progress)
+    bank = build_bank(ds, names, cfg.model, with_gt=False, orient_fn=orientation_tensor,
+                      progress=FLAGS.progress)
     params, losses, opt_state = adapt(cfg.model, params, bank, acfg, progress=FLAGS.progress, return_state=True)
     wall = time.time() - t0
     save_adapted(FLAGS.out, cfg.model, params, opt_state, acfg, FLAGS.checkpoint, FLAGS.data_root, names, losses, wall)

@@ -46,6 +46,9 @@ flags.DEFINE_integer("k_refine", 100, "ZoomOut's final basis size.")
 flags.DEFINE_string("records", "benchmarks/results/generalisation", "Folder of the per-model, per-set records.")
 flags.DEFINE_string("out", "benchmarks/results/generalisation", "Output stem of the table (.json, .md).")
 flags.DEFINE_string("shipped", "", "Row name of the model shipped as the default checkpoint.")
+flags.DEFINE_integer("adapt_steps", 0, "Test-time adaptation: fine-tune each model on each set's shapes (no ground "
+                     "truth) for this many steps before scoring; rows are named <model>+tta<steps> (0: off).")
+flags.DEFINE_float("adapt_lr", 1e-4, "Learning rate of the test-time adaptation.")
 flags.DEFINE_bool("render_only", False, "Only re-render the table from the committed records.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
 flags.DEFINE_bool("progress", True, "Progress bars.")
@@ -86,9 +89,13 @@ def _score(name, ckpt, s, matcher_of, code):
     ds = ShapeDataset(root)
     pairs = set_pairs(s, ds, FLAGS.subset, pairs_file)
     matcher, step = matcher_of(ckpt)
+    if FLAGS.adapt_steps:
+        name = f"{name}+tta{FLAGS.adapt_steps}"
+        path = os.path.join(FLAGS.records, name, f"{s}.json")
     key = {"code_key": code, "checkpoint": os.path.relpath(os.path.abspath(ckpt)), "checkpoint_step": step,
            "pairs": [list(p) for p in pairs], "n_landmarks": FLAGS.n_landmarks, "landmark_seed": 0,
-           "k_refine": FLAGS.k_refine, "root": os.path.relpath(os.path.abspath(root))}
+           "k_refine": FLAGS.k_refine, "root": os.path.relpath(os.path.abspath(root)),
+           "adapt": {"steps": FLAGS.adapt_steps, "lr": FLAGS.adapt_lr} if FLAGS.adapt_steps else None}
     if os.path.isfile(path):
         with open(path) as f:
             old = json.load(f)
@@ -101,11 +108,29 @@ def _score(name, ckpt, s, matcher_of, code):
     geo_mesh = (lambda n: ds.mesh(canonical(n))) if s in RIGID_SETS else None  # noqa: E731
     t0 = time.time()
     os.makedirs(os.path.dirname(path), exist_ok=True)
+    adapt_info = None
+    if FLAGS.adapt_steps:  # on the meshes of the set's pairs; no correspondence file is read
+        import copy
+
+        from dfmjax.adapt import AdaptConfig, adapt
+        from dfmjax.batching import build_bank
+        from dfmjax.unsupervised import orientation_tensor
+
+        shapes = sorted({n for p in pairs for n in p})
+        bank = build_bank(ds, shapes, matcher.model, with_gt=False, orient_fn=orientation_tensor,
+                          progress=FLAGS.progress)
+        acfg = AdaptConfig(steps=FLAGS.adapt_steps, lr=FLAGS.adapt_lr)
+        params, losses = adapt(matcher.model, matcher.params, bank, acfg, progress=FLAGS.progress)
+        matcher = copy.copy(matcher)
+        matcher.params = params
+        adapt_info = {"shapes": shapes, "wall_s": round(time.time() - t0, 1), "used_ground_truth": False,
+                      "loss_first": float(losses[0]), "loss_last": float(losses[-1]),
+                      "losses": [round(float(x), 5) for x in losses[::10]]}
     res = evaluate(matcher, ds, pairs, refine=FLAGS.k_refine > 0, progress=FLAGS.progress,
                    records_dir=path + ".partial", landmark_rows=rows, geodesic_cutoff=0.0, geodesic_mesh=geo_mesh,
                    self_shapes=targets)
     res.pop("_landmark_errors", None)
-    rec = dict(key, set=s, model=name, wall_s=round(time.time() - t0, 1), cell=cell(res),
+    rec = dict(key, set=s, model=name, wall_s=round(time.time() - t0, 1), cell=cell(res), adapt_info=adapt_info,
                raw=res.get("raw"), zoomout=res.get("zoomout"), geodesics="exact (MMP), truncated rows + full fallback",
                time=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
     from dfmjax.cache import atomic_write_text
@@ -139,7 +164,7 @@ def render(models, horse_models, wall_s=None):
     from dfmjax.generalisation import load_cells, markdown
 
     names = list(dict.fromkeys(list(models) + list(horse_models)))
-    if not names:  # render-only: every model with records
+    if not names or FLAGS.adapt_steps or FLAGS.render_only:  # every model with records
         names = sorted(d for d in os.listdir(FLAGS.records) if os.path.isdir(os.path.join(FLAGS.records, d)))
     rows = {}
     for n in names:
@@ -201,6 +226,8 @@ def main(argv):
     if "horse15" in FLAGS.sets:
         for name, ckpt in horse_models.items():
             if ckpt.endswith(".json"):
+                if FLAGS.adapt_steps:  # a committed result, nothing to adapt
+                    continue
                 from dfmjax.cache import atomic_write_text
 
                 path = os.path.join(FLAGS.records, name, "horse15.json")

@@ -12,7 +12,7 @@ PKG = os.path.join(REPO, "dfmjax")
 
 #: layer of every module (a package stands for all of its submodules), bottom-up
 LAYERS = {
-    "base": ["errors", "cache", "parallel", "cli"],
+    "base": ["errors", "cache", "parallel", "cli", "codekey"],
     "geometry": ["mesh", "spectral", "geodesic", "orientation", "surface", "remesh", "descriptors"],
     "data": ["datasets", "synthetic", "perturb", "perturb_dataset", "stress_sets", "batching", "metrics"],
     "differentiable": ["features", "fmaps", "losses", "unsupervised", "pointmaps", "zoomout"],

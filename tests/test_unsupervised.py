@@ -164,7 +164,7 @@ def test_adaptation_changes_weights_deterministically_and_keeps_the_matcher(unla
     cfg, wd, params = unsup_run
     meshes = [unlabelled.mesh(n) for n in unlabelled.split("test")]
     acfg = AdaptConfig(steps=3, lr=1e-3)
-    bank = bank_from_meshes(meshes, cfg.model)
+    bank = bank_from_meshes(meshes, cfg.model, orient_fn=orientation_tensor)
     a1, losses = adapt(cfg.model, params, bank, acfg, progress=False)
     a2, _ = adapt(cfg.model, params, bank, acfg, progress=False)
     assert losses.shape == (3,) and np.all(np.isfinite(losses))
@@ -181,7 +181,8 @@ def test_adaptation_changes_weights_deterministically_and_keeps_the_matcher(unla
     r2 = via.match(meshes[0], meshes[1], refine=False)
     np.testing.assert_array_equal(r.raw["direct_ab"], r2.raw["direct_ab"])
     with pytest.raises(DfmError, match="at least two shapes"):
-        adapt(cfg.model, params, bank_from_meshes(meshes[:1], cfg.model), acfg, progress=False)
+        adapt(cfg.model, params, bank_from_meshes(meshes[:1], cfg.model, orient_fn=orientation_tensor), acfg,
+              progress=False)
     with pytest.raises(DfmError, match="orientation tensors"):
         adapt(cfg.model, params, build_bank(unlabelled, unlabelled.split("test"), cfg.model, with_gt=False,
                                             progress=False), acfg, progress=False)

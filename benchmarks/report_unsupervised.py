@@ -1,0 +1,110 @@
+"""Render ``benchmarks/results/unsupervised.{json,md}`` (issue 13) from committed records.
+
+    python benchmarks/report_unsupervised.py
+
+Reads, without running anything:
+* the per-set records of ``experiments/generalisation.py`` under
+  ``benchmarks/results/generalisation/<row>/<set>.json`` for the unsupervised model
+  (row ``unsup``) and the test-time-adapted rows (``<model>+tta<steps>``) beside the same
+  model without adaptation (``<model>``);
+* ``benchmarks/results/adapt.json`` (``benchmarks/bench_adapt.py``) for the timing;
+* the training histories of the runs (``benchmarks/runs/<run>/history.jsonl``) for steps and
+  wall time.
+Each row: ``n_pairs``, ``direct_raw``, ``direct_zoomout``, ``symmetric_zoomout``,
+``self_symmetry_zoomout``, ``used_ground_truth`` (False: training / adaptation read no
+correspondence; the evaluation alone does) and ``command``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+RES = os.path.join(REPO, "benchmarks", "results")
+GEN = os.path.join(RES, "generalisation")
+KEYS = ("n_pairs", "direct_raw", "direct_zoomout", "symmetric_zoomout", "self_symmetry_zoomout")
+TARGETS = {"direct_zoomout": 2.0, "symmetric_zoomout": 3.5, "self_symmetry_zoomout": 3.0}
+
+
+def _rec(row, s):
+    p = os.path.join(GEN, row, f"{s}.json")
+    return json.load(open(p)) if os.path.isfile(p) else None
+
+
+def _history(run):
+    from dfmjax.train import history_span_s
+
+    wd = os.path.join(REPO, "benchmarks", "runs", run)
+    p = os.path.join(wd, "history.jsonl")
+    if not os.path.isfile(p):
+        return None
+    recs = [json.loads(line) for line in open(p)]
+    steps = max((r["step"] for r in recs if "loss" in r), default=0)
+    val = [r for r in recs if "val" in r]
+    return {"steps": steps, "wall_s": history_span_s(wd), "last_val": val[-1] if val else None,
+            "val_curve": val}
+
+
+def main():
+    from dfmjax.cache import atomic_write_text
+
+    rows, lines = {}, []
+    rec = _rec("unsup", "faust_test")
+    if rec:
+        rows["faust_unsupervised"] = dict({k: rec["cell"][k] for k in KEYS}, used_ground_truth=False,
+                                          checkpoint=rec["checkpoint"], training=_history("faust_unsup"),
+                                          command="python experiments/train.py --config experiments/configs/"
+                                                  "faust_unsup.py --workdir benchmarks/runs/faust_unsup; "
+                                                  "python experiments/generalisation.py --models "
+                                                  f"unsup={rec['checkpoint']} --sets faust_test")
+    for row in sorted(d for d in os.listdir(GEN) if "+tta" in d) if os.path.isdir(GEN) else []:
+        base = row.split("+tta")[0]
+        for f in sorted(os.listdir(os.path.join(GEN, row))):
+            if not f.endswith(".json"):
+                continue
+            s = f[:-5]
+            r, b = _rec(row, s), _rec(base, s)
+            rows[f"{row}_{s}"] = dict({k: r["cell"][k] for k in KEYS}, used_ground_truth=False, set=s,
+                                      model=base, checkpoint=r["checkpoint"], adapt=r.get("adapt"),
+                                      adapt_wall_s=(r.get("adapt_info") or {}).get("wall_s"),
+                                      without_adaptation={k: b["cell"][k] for k in KEYS} if b else None,
+                                      command=f"python experiments/generalisation.py --models {base}="
+                                              f"{r['checkpoint']} --sets {s} --adapt_steps {r['adapt']['steps']}")
+    timing = json.load(open(os.path.join(RES, "adapt.json"))) if os.path.isfile(os.path.join(RES, "adapt.json")) else {}
+    doc = {"rows": rows, "adapt_200_steps_s": timing.get("adapt_200_steps_s"), "adapt_timing": timing or None,
+           "targets": {"faust_unsupervised": TARGETS, "adapt_200_steps_s": 120.0},
+           "not_run": {"tosca_animals_unsupervised": "not trained yet (CPU time went to FAUST_r)",
+                       "ablation": "not run yet: one training per dropped term on the validation split"},
+           "command": "python benchmarks/report_unsupervised.py"}
+    f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+    lines += ["# Learning without labels (issue 13)", "",
+              "×100, exact geodesics on 500 fixed template rows, FAUST_r: the 20-pair cycle subset of the test "
+              "split (dfmjax.generalisation); nothing below read a correspondence file except the scoring.", "",
+              "| row | pairs | direct raw | direct + ZO | symmetric + ZO | self-symmetry + ZO | without adaptation (raw · ZO d/s/self) |",
+              "|---|---|---|---|---|---|---|"]
+    for name, r in rows.items():
+        w = r.get("without_adaptation")
+        wtxt = "–" if not w else (f"{f(w['direct_raw'])} · {f(w['direct_zoomout'])} / {f(w['symmetric_zoomout'])} / "
+                                  f"{f(w['self_symmetry_zoomout'])}")
+        lines.append(f"| {name} | {r['n_pairs']} | {f(r['direct_raw'])} | {f(r['direct_zoomout'])} | "
+                     f"{f(r['symmetric_zoomout'])} | {f(r['self_symmetry_zoomout'])} | {wtxt} |")
+    if timing:
+        lines += ["", f"Adaptation timing (`benchmarks/bench_adapt.py`, one 5k-vertex pair, 2-core CPU, load "
+                      f"{timing['info']['load_average'][0]:.1f}): {timing['steps']} steps in "
+                      f"{timing['adapt_steps_s']} s (compile {timing['compile_s']} s, "
+                      f"{1000 * timing['unsupervised_step_s']:.0f} ms a step = "
+                      f"{timing['unsupervised_over_supervised']}× a supervised step), preparation of both shapes "
+                      f"{timing['prepare_s']} s; target 120 s."]
+    lines += ["", "Not run yet: " + "; ".join(f"{k} ({v})" for k, v in doc["not_run"].items()), "",
+              f"Rendered by `{doc['command']}`."]
+    atomic_write_text(os.path.join(RES, "unsupervised.json"), json.dumps(doc, indent=1))
+    atomic_write_text(os.path.join(RES, "unsupervised.md"), "\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
