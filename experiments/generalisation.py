@@ -46,6 +46,7 @@ flags.DEFINE_integer("k_refine", 100, "ZoomOut's final basis size.")
 flags.DEFINE_string("records", "benchmarks/results/generalisation", "Folder of the per-model, per-set records.")
 flags.DEFINE_string("out", "benchmarks/results/generalisation", "Output stem of the table (.json, .md).")
 flags.DEFINE_string("shipped", "", "Row name of the model shipped as the default checkpoint.")
+flags.DEFINE_string("shipped_checkpoint", "", "Path of the shipped copy of that model's checkpoint (default: the row's).")
 flags.DEFINE_integer("adapt_steps", 0, "Test-time adaptation: fine-tune each model on each set's shapes (no ground "
                      "truth) for this many steps before scoring; rows are named <model>+tta<steps> (0: off).")
 flags.DEFINE_float("adapt_lr", 1e-4, "Learning rate of the test-time adaptation.")
@@ -176,7 +177,8 @@ def render(models, horse_models, wall_s=None):
                    "sets": {s: c["cell"] for s, c in cells.items()},
                    "wall_s": {s: c.get("wall_s") for s, c in cells.items()}}
     shipped = FLAGS.shipped or None
-    doc = {"shipped": rows[shipped]["checkpoint"] if shipped in rows else None, "shipped_model": shipped,
+    doc = {"shipped": FLAGS.shipped_checkpoint or (rows[shipped]["checkpoint"] if shipped in rows else None),
+           "shipped_model": shipped,
            "rows": rows, "protocol": {
                "subset": FLAGS.subset, "n_landmarks": FLAGS.n_landmarks, "k_refine": FLAGS.k_refine,
                "errors": "x100, mean normalised geodesic error (exact MMP) on a fixed random subset of template rows",

@@ -77,7 +77,9 @@ def test_operators_match_pyfm(template):
     np.testing.assert_allclose(ops.descr, fm.mesh1.project(F, k=CFG.k), atol=1e-10)
     # Flipping every face flips the orientation operators (and nothing else).
     flipped = bl.orientation_operators(mesh.faces[:, ::-1], basis.evecs[:, : CFG.k], F)
-    np.testing.assert_allclose(flipped, -ops.orient, atol=1e-12 * scale)
+    # equal up to float64 round-off of sums over every face (entries that are 0 in exact
+    # arithmetic come out ~1e-12 of the largest, in either summation order)
+    np.testing.assert_allclose(flipped, -ops.orient, atol=1e-10 * scale)
 
 
 def test_energy_matches_pyfm(template):

@@ -77,8 +77,10 @@ def test_unknown_flag_value():
 
 
 def test_train_refuses_other_config_in_workdir(tmp_path):
+    """A workdir holding checkpoints of another config is refused (one that never reached a
+    checkpoint is taken over instead: dfmjax.train._workdir_state)."""
     wd = tmp_path / "wd"
-    wd.mkdir()
+    (wd / "checkpoints" / "5").mkdir(parents=True)
     (wd / "config.json").write_text(
         '{"model": {"backbone": "kpconv", "backbone_cfg": {}, "k": 30, "lam": 0.001}, "data_root": "x", '
         '"split": "train", "batch_pairs": 4, "steps": 5, "lr": 0.001, "lr_end": 0.0001, "seed": 0, '
@@ -90,7 +92,7 @@ def test_train_refuses_other_config_in_workdir(tmp_path):
     rc, _, err = _run("train.py", "--config", os.path.join(REPO, "experiments", "configs", "synthetic.py"),
                       "--data_root", root, "--workdir", str(wd), "--val_every", "0")
     _assert_one_clear_line(rc, err, "different config")
-    assert sorted(os.listdir(wd)) == ["config.json"]
+    assert sorted(os.listdir(wd)) == ["checkpoints", "config.json"]
 
 
 def test_evaluate_mismatched_checkpoint(tmp_path):

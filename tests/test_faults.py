@@ -175,7 +175,6 @@ def world(tmp_path_factory):
         data = open(p, "rb").read()
         open(p, "wb").write(data[: len(data) // 2])
     w.ck_nan = _rewrite_params(w.run, os.path.join(base, "ck_nan"), lambda x: x * np.nan)
-    w.ck_zero = _rewrite_params(w.run, os.path.join(base, "ck_zero"), lambda x: x * 0)  # collapsed features
     w.ck_badjson = os.path.join(base, "ck_badjson")
     os.makedirs(os.path.join(w.ck_badjson, "checkpoints"))
     open(os.path.join(w.ck_badjson, "config.json"), "w").write("{not json")
@@ -386,8 +385,9 @@ def test_check_is_fast_in_process(world):
 # faults during work
 # ---------------------------------------------------------------------------------------------
 def test_nan_maps_are_an_error_naming_the_pair(world):
-    """Collapsed (all-zero) features make the self maps' solve singular: NaN maps must not become
-    point maps (API and command line)."""
+    """NaN weights make NaN maps: they must not become point maps (API; on the command line NaN
+    weights are refused before any work, case ckpt_nan_weights). Collapsed (all-zero) features
+    no longer give NaN: the solve's relative ridge keeps them finite (test_fmaps)."""
     import jax
 
     from dfmjax.datasets import ShapeDataset
@@ -395,8 +395,8 @@ def test_nan_maps_are_an_error_naming_the_pair(world):
     from dfmjax.inference import Matcher
 
     cfg, params, _ = load_params(world.run)
-    zero = jax.tree_util.tree_map(lambda x: x * 0, params)
-    matcher = Matcher(cfg.model, zero, k_refine=0)
+    nan = jax.tree_util.tree_map(lambda x: x * np.nan, params)
+    matcher = Matcher(cfg.model, nan, k_refine=0)
     a, b = load_mesh(world.a), load_mesh(world.b)
     with pytest.raises(DfmError, match=r"non-finite functional maps \(pair synth_002 -> synth_003\)"):
         matcher.match(a, b, refine=False)
@@ -405,13 +405,6 @@ def test_nan_maps_are_an_error_naming_the_pair(world):
     with pytest.raises(DfmError, match="non-finite functional maps"):
         evaluate(matcher, ds, ds.pairs("test")[:2], refine=False, progress=False, records_dir=records)
     assert not glob.glob(os.path.join(records, "*.npz"))
-
-    out = os.path.join(world.base, "nan_match")
-    rc, _, err, _ = _run(*_match(world, world.a, world.b, "--k_refine", "0", ck=world.ck_zero, out=out),
-                         cache_dir=world.cache)
-    line = _one_error_line(err)
-    assert rc == 2 and "non-finite functional maps (pair synth_002 -> synth_003)" in line, err
-    assert not glob.glob(os.path.join(out, "**", "*.txt"), recursive=True)
 
 
 def test_evaluate_sigkill_then_rerun_resumes(world, tmp_path):
@@ -423,7 +416,7 @@ def test_evaluate_sigkill_then_rerun_resumes(world, tmp_path):
 
     out, maps = str(tmp_path / "res.json"), str(tmp_path / "maps")
     args = _eval(world, "--k_refine", "20", "--save_maps", maps, "--noprogress", out=out)
-    rc, _, err, _ = _run(*args, cache_dir=world.cache, DFMJAX_FAULT_KILL_AFTER_RECORDS=4)
+    rc, _, err, _ = _run(args[0], *args[1], cache_dir=world.cache, DFMJAX_FAULT_KILL_AFTER_RECORDS=4)
     assert rc == -signal.SIGKILL, (rc, err)
     records = out + ".partial"
     assert len(glob.glob(os.path.join(records, "*.npz"))) == 4
@@ -519,7 +512,8 @@ def test_cache_entries_cut_short_are_recomputed(world, fresh_cache):
     from dfmjax.spectral import laplacian_basis
 
     mesh = load_mesh(world.b)
-    src, dst = np.arange(0, 700, 7), np.arange(3, 703, 7)
+    src = np.arange(0, mesh.n_vertices - 3, 7)
+    dst = src + 3
     d0 = GeodesicDistances(mesh).pairwise(src, dst)
     rows0 = GeodesicDistances(mesh).rows(np.array([0, 5]))
     (local,) = glob.glob(os.path.join(fresh_cache, "geodesic", "*", "local.npz"))
@@ -536,7 +530,8 @@ def test_cache_entries_cut_short_are_recomputed(world, fresh_cache):
     e0 = laplacian_basis(scaled, 20).evals
     (basis,) = glob.glob(os.path.join(fresh_cache, "basis", "*.npz"))
     _cut(basis)
-    np.testing.assert_array_equal(laplacian_basis(scaled, 20).evals, e0)
+    # recomputed, not loaded: equal up to the eigensolver's round-off (threaded BLAS sums in any order)
+    np.testing.assert_allclose(laplacian_basis(scaled, 20).evals, e0, rtol=1e-9, atol=1e-10)
     with np.load(basis) as z:
         [z[k] for k in z.files]
 
@@ -593,8 +588,9 @@ def test_same_file_name_in_two_folders(world, tmp_path):
     shutil.copy(world.a, tmp_path / "x" / "s.off")
     shutil.copy(world.b, tmp_path / "y" / "s.off")
     out = tmp_path / "out"
-    rc, _, err, _ = _run(*_match(world, str(tmp_path / "x" / "s.off"), str(tmp_path / "y" / "s.off"),
-                                 "--k_refine", "20", out=str(out)), cache_dir=world.cache)
+    script, args = _match(world, str(tmp_path / "x" / "s.off"), str(tmp_path / "y" / "s.off"), "--k_refine", "20",
+                          out=str(out))
+    rc, _, err, _ = _run(script, *args, cache_dir=world.cache)
     assert rc == 0, err
     assert "Traceback" not in err
     a = np.loadtxt(out / "s.source.self_symmetry.txt", dtype=int)
@@ -618,7 +614,9 @@ def test_zoomout_estimate_matches_the_measured_rate():
     assert zoomout_seconds([(5000, 5000)], 30, 30, 1) == 0
     assert slow_zoomout_warning([(5000, 5000)] * 6, 30, 100, 1, "x") is None
     msg = slow_zoomout_warning([(200_000, 200_000)], 30, 100, 1, "x")
-    assert "about" in msg and " h " in msg and "--k_refine 0" in msg
+    # ZoomOut's cost grows with n_a * n_b: 1600 x the 5k pair's, i.e. tens of minutes
+    assert zoomout_seconds([(200_000, 200_000)], 30, 100, 1) > 1000 * t
+    assert "about" in msg and (" min " in msg or " h " in msg) and "--k_refine 0" in msg, msg
 
 
 def test_200k_vertex_target_warns_with_an_estimate(world, tmp_path):

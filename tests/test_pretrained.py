@@ -25,8 +25,8 @@ def two_shapes():
 
 
 def test_registry():
-    assert {"faust", "faust_xyz"} <= set(pretrained.available())
-    assert pretrained.resolve("faust") in pretrained.MODELS
+    assert {"faust", "faust_xyz", "faust_wks"} <= set(pretrained.available())
+    assert pretrained.resolve("faust") == "faust_wks"  # the default is the model that generalises
     assert pretrained.resolve("faust_xyz") == "faust_xyz"
     for name in pretrained.available():
         folder = pretrained.checkpoint_path(name)

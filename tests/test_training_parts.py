@@ -146,9 +146,14 @@ def test_kpconv_trains_checkpoints_and_matches(family, tmp_path):
     bank = build_bank(family, family.split("train"), cfg.model, progress=False)
     wd = str(tmp_path / "kp")
     logs = []
-    params, hist = train(cfg, wd, ckpt_every=2, log_every=1, bank=bank, progress=False, log=logs.append)
-    losses = [r["loss"] for r in hist if "loss" in r] if isinstance(hist, list) else []
-    assert all(np.isfinite(losses)) and len(losses) >= 1
+    params, summary = train(cfg, wd, ckpt_every=2, log_every=1, bank=bank, progress=False, log=logs.append)
+    import json
+    import os
+
+    with open(os.path.join(wd, "history.jsonl")) as f:
+        losses = [r["loss"] for r in map(json.loads, f) if "loss" in r]
+    assert len(losses) == 4 and all(np.isfinite(losses)), losses
+    assert summary["last_step"] == 4 and np.isfinite(summary["last_loss"])
     cfg2, loaded, step = load_params(wd)
     assert step == 4 and cfg2.model.backbone == "kpconv"
     for x, y in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(loaded)):

@@ -30,10 +30,18 @@ MODELS: Dict[str, Dict[str, str]] = {
                    "(upright, y up, x lateral); any scale, position and vertex count (shapes are scaled to unit "
                    "area and centred); not invariant to rotations off the vertical axis"),
     },
+    "faust_wks": {
+        "folder": "faust_wks",
+        "trained_on": ("FAUST_r training shapes tr_reg_000-069 (070-079 held out for model selection), 2,000 "
+                       "steps (benchmarks/runs/faust_wks, experiments/configs/faust_wks.py)"),
+        "inputs": ("intrinsic input: WKS from the shape's own eigenbasis fed to the DiffusionNet CPU preset "
+                   "(k = 30); any rotation, position, scale, face winding and vertex count; meant for "
+                   "near-isometric humans (a closed, manifold, single-component mesh works best)"),
+    },
 }
 
 # alias -> registered name
-ALIASES: Dict[str, str] = {"faust": "faust_xyz"}
+ALIASES: Dict[str, str] = {"faust": "faust_wks"}
 
 DEFAULT = "faust"
 

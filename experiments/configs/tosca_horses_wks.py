@@ -1,5 +1,5 @@
 """TOSCA horses with intrinsic input: the DiffusionNet CPU backbone fed WKS (32 channels),
-the paper's map layer (k=30, lambda=1e-3, 4 pairs/step, Adam 1e-3 -> 1e-4), 1,000 steps.
+the paper's map layer (k=30, lambda=1e-3, 4 pairs/step, Adam 1e-3 -> 1e-4), 600 steps (4 shapes, 12 ordered pairs).
 
 Data: the 4 clean training horses of the robustness experiment (horse0/5/6/7), carved
 out with
@@ -21,7 +21,7 @@ def get_config() -> TrainConfig:
         data_root="runs/horses_clean",
         split="train",
         batch_pairs=4,
-        steps=1000,
+        steps=600,
         lr=1e-3,
         lr_end=1e-4,
         n_val_pairs=0,
