@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import tempfile
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Iterable, List, Optional, Sequence, Tuple
 
-import numpy as np
 
 from dfmjax.errors import DfmError
 
@@ -123,10 +121,11 @@ def check_vertex_counts(meshes: Iterable[Tuple[str, int]], need: int, reason: st
 
 
 # ---- checkpoints --------------------------------------------------------------------------
-_COMMITTED = "Checkpoint commit was successful to "
 
 
 def _steps(ckpt_dir: str) -> List[int]:
+    """:func:`dfmjax.checkpoint.committed_steps` without importing it (it imports JAX, and these
+    checks run before JAX starts)."""
     if not os.path.isdir(ckpt_dir):
         return []
     return sorted(int(d) for d in os.listdir(ckpt_dir) if d.isdigit() and os.path.isdir(os.path.join(ckpt_dir, d)))
@@ -167,132 +166,19 @@ def resolve_checkpoint(path: str, flag: str = "--checkpoint") -> Tuple[str, str,
     return p, os.path.join(p, "checkpoints", str(have[-1])), have[-1]
 
 
-def _check_markers(step_dir: str, step: int, flag: str) -> None:
-    """orbax's commit markers: ``_CHECKPOINT_METADATA`` with a commit time, complete
-    ``commit_success.txt`` files, and the ``default`` item folder."""
-    meta = os.path.join(step_dir, "_CHECKPOINT_METADATA")
-    try:
-        with open(meta) as f:
-            ok = "commit_timestamp_nsecs" in json.load(f)
-    except (OSError, ValueError):
-        ok = False
-    if not ok:
-        raise problem("checkpoint not committed", meta, "missing or incomplete commit metadata (the write was "
-                      "interrupted or the file damaged); use another step or retrain")
-    if not os.path.isdir(os.path.join(step_dir, "default")):
-        raise problem("corrupt checkpoint", step_dir, "no 'default' item folder")
-    for sub, tail in (("", re.compile(rf"/{step}$")), ("default", re.compile(r"/default$"))):
-        marker = os.path.join(step_dir, sub, "commit_success.txt")
-        if not os.path.exists(marker):
-            continue
-        with open(marker, errors="replace") as f:
-            text = f.read().strip()
-        if not (text.startswith(_COMMITTED) and tail.search(text)):
-            raise problem("checkpoint not committed", marker, "the commit marker is cut short or damaged (the write "
-                          "was interrupted); use another step or retrain")
-
-
-def _probe_mesh(n_min: int):
-    """An icosphere (10 * 4^s + 2 vertices) with at least ``n_min + 2`` vertices."""
-    from dfmjax.mesh import Mesh
-
-    t = (1 + 5 ** 0.5) / 2
-    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-                  [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float)
-    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
-                  [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5],
-                  [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]])
-    while len(v) < n_min + 2:  # split every edge at its midpoint
-        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        uniq, inv = np.unique(e, axis=0, return_inverse=True)
-        mid = len(v) + inv.reshape(3, -1).T  # (m, 3): midpoints of edges 01, 12, 20
-        v = np.concatenate([v, 0.5 * (v[uniq[:, 0]] + v[uniq[:, 1]])])
-        a, b, c = f.T
-        ab, bc, ca = mid.T
-        f = np.concatenate([np.stack(x, 1) for x in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
-    return Mesh(v / np.linalg.norm(v, axis=1, keepdims=True), f, "probe")
-
-
-def expected_param_shapes(model) -> Dict[str, Tuple[int, ...]]:
-    """``path -> shape`` of every parameter the config's network has (abstract init, no training
-    data; the pre-processing of a small probe sphere goes to a throw-away cache)."""
-    import jax
-
-    from dfmjax import cache
-    from dfmjax.inference import Matcher
-    from dfmjax.model import init_params
-
-    need, _ = basis_need(model)
-    previous = cache.cache_dir()
-    with tempfile.TemporaryDirectory(prefix="dfmjax-probe-") as tmp:
-        cache.set_cache_dir(tmp)
-        try:
-            rec = Matcher(model, None, k_refine=0, use_cache=False).prepare(_probe_mesh(need)).record
-        finally:
-            cache.set_cache_dir(previous)
-    abstract = jax.eval_shape(lambda r: init_params(jax.random.PRNGKey(0), model, r), rec)
-    return _shapes(abstract)
-
-
-def _shapes(tree) -> Dict[str, Tuple[int, ...]]:
-    import jax
-
-    flat = jax.tree_util.tree_flatten_with_path(tree)[0]
-    return {"/".join(str(getattr(k, "key", k)) for k in path): tuple(np.shape(v)) for path, v in flat}
-
-
 def check_checkpoint(path: str, flag: str = "--checkpoint"):
-    """Load a checkpoint after checking it: it exists, the step exists and is committed, it
-    restores, every parameter has the shape its config's network needs, none is NaN/inf.
+    """Load a checkpoint after checking it: it exists and the step exists (naming ``flag``, before
+    JAX starts: :func:`resolve_checkpoint`), then :func:`dfmjax.checkpoint.load_params`'s own
+    validation (commit markers, parameter shapes against the config's network, finite weights).
 
     Returns ``(TrainConfig, params, step)``.
     """
     if not path:
         raise problem("missing flag", flag, "a training workdir is required")
-    workdir, step_dir, step = resolve_checkpoint(path, flag)
-    try:  # the checkpoint module's own validation (commit markers, shapes, finite weights)
-        from dfmjax.checkpoint import load_params as validated_load
-    except ImportError:
-        validated_load = None
-    if validated_load is not None:
-        return validated_load(step_dir)
-    _check_markers(step_dir, step, flag)
-    from dfmjax.train import load_params
+    _, step_dir, _ = resolve_checkpoint(path, flag)
+    from dfmjax.checkpoint import load_params
 
-    try:
-        cfg, params, got = load_params(step_dir)
-    except DfmError as e:
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        if "cannot restore" in msg:
-            raise problem("corrupt checkpoint", step_dir, "orbax cannot restore it: " + msg.split("(", 1)[-1][:300]
-                          + ("" if msg.endswith(")") else " ...")) from None
-        raise
-    try:
-        want = expected_param_shapes(cfg.model)
-    except DfmError as e:
-        raise problem("checkpoint config unusable", os.path.join(workdir, "config.json"), str(e)) from None
-    have = _shapes(params)
-    missing = sorted(set(want) - set(have))
-    extra = sorted(set(have) - set(want))
-    wrong = sorted(k for k in set(want) & set(have) if want[k] != have[k])
-    if missing or extra or wrong:
-        if wrong:
-            eg = f"{wrong[0]} is {have[wrong[0]]} in the checkpoint, {want[wrong[0]]} for the config"
-        elif missing:
-            eg = f"{missing[0]} is missing"
-        else:
-            eg = f"{extra[0]} is not in the config's network"
-        m = cfg.model
-        raise problem("checkpoint does not fit its config", step_dir,
-                      f"{len(wrong)} parameters of another shape, {len(missing)} missing, {len(extra)} unexpected "
-                      f"(e.g. {eg}; config: backbone {m.backbone}, {dict(m.backbone_cfg)}, k={m.k})")
-    import jax
-
-    bad = [p for p, v in zip(_shapes(params), jax.tree_util.tree_leaves(params)) if not np.isfinite(np.asarray(v)).all()]
-    if bad:
-        raise problem("checkpoint holds NaN/inf weights", step_dir,
-                      f"{len(bad)} parameter arrays are not finite (first: {bad[0]}); the run diverged")
-    return cfg, params, got
+    return load_params(step_dir)
 
 
 # ---- cost estimates -----------------------------------------------------------------------
