@@ -68,12 +68,6 @@ def run(main: Callable) -> None:
 
     def wrapped(argv):
         logging.set_verbosity(logging.ERROR)  # keep orbax's INFO/WARNING chatter out of the console
-        import logging as std_logging
-
-        # a failed orbax/tensorstore read can leave a future whose done-callback runs after its
-        # event loop closed; concurrent.futures then logs that callback's traceback (not ours)
-        std_logging.getLogger("concurrent.futures").setLevel(std_logging.CRITICAL)
-        std_logging.getLogger("asyncio").setLevel(std_logging.CRITICAL)
         try:
             return main(argv)
         except DfmError as e:
