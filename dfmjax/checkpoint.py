@@ -8,7 +8,9 @@ a temporary folder and renames it).
 
 :func:`validate_checkpoint` checks a workdir or a ``checkpoints/<step>`` folder before
 anything is loaded: the config is readable, the step exists and its commit markers are
-complete, the saved tree is readable and every parameter has the shape that the config's
+complete, every file matches the size and sha256 recorded in ``dfmjax_files.json`` at
+save time (read in Python, so a damaged array file is named before orbax opens it), the
+saved tree is readable and every parameter has the shape that the config's
 network initialises. :func:`load_params` validates, restores and checks that the weights
 are finite. Every problem is one :class:`~dfmjax.errors.DfmError` of the form
 ``<what> (<file>): <why>``.
@@ -44,6 +46,8 @@ __all__ = [
     "expected_param_shapes",
     "param_shapes",
     "validate_checkpoint",
+    "write_file_list",
+    "check_file_list",
     "load_params",
 ]
 
@@ -100,6 +104,90 @@ def save_checkpoint(mngr, step: int, params, opt_state) -> None:
     fault_point("ckpt", step)
     mngr.save(step, args=ocp.args.StandardSave({"params": params, "opt_state": opt_state}), force=True)
     mngr.wait_until_finished()
+    if jax.process_index() == 0:
+        write_file_list(os.path.join(str(mngr.directory), str(int(step))))
+
+
+# our own record of a committed step's files (size and sha256 of each), written atomically
+# after orbax's commit: damaged or cut-short array files are found by reading bytes in Python,
+# before orbax/tensorstore touch them (a tensorstore read of a damaged file fails on its own
+# threads and prints tracebacks from them, whatever is caught here)
+FILE_LIST = "dfmjax_files.json"
+
+
+def _sha256(path: str) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_file_list(step_dir: str) -> str:
+    """Write ``<step_dir>/dfmjax_files.json``: ``{"files": {relative path: [bytes, sha256]}}``
+    of every file of a committed step (atomically). Returns its path."""
+    files = {}
+    for root, _, names in os.walk(step_dir):
+        for n in names:
+            p = os.path.join(root, n)
+            rel = os.path.relpath(p, step_dir)
+            if rel != FILE_LIST:
+                files[rel] = [os.path.getsize(p), _sha256(p)]
+    out = os.path.join(step_dir, FILE_LIST)
+    atomic_write_text(out, json.dumps({"files": files}, indent=0, sort_keys=True))
+    return out
+
+
+def check_file_list(step_dir: str) -> bool:
+    """Compare a step's files with its :data:`FILE_LIST`; ``False`` when the step has none
+    (written before this record existed, or killed between orbax's commit and the record).
+    Raises :class:`CheckpointError` naming the first missing, cut-short or damaged file."""
+    p = os.path.join(step_dir, FILE_LIST)
+    if not os.path.exists(p):
+        return False
+    try:
+        with open(p) as f:
+            files = json.load(f)["files"]
+        items = sorted((str(k), int(v[0]), str(v[1])) for k, v in files.items())
+    except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError):
+        raise _err("corrupt checkpoint", p, "its file list is damaged; use another step or retrain") from None
+    for rel, size, digest in items:
+        f = os.path.join(step_dir, rel)
+        if not os.path.isfile(f):
+            raise _err("corrupt checkpoint", f, "a file of the checkpoint is missing; use another step or retrain")
+        have = os.path.getsize(f)
+        if have != size:
+            raise _err("corrupt checkpoint", f, f"{have} bytes where {size} were written (cut short or "
+                       "overwritten); use another step or retrain")
+        if _sha256(f) != digest:
+            raise _err("corrupt checkpoint", f, "its content differs from what was written (damaged); use "
+                       "another step or retrain")
+    return True
+
+
+def _saved_param_shapes(step_dir: str) -> Optional[Dict[str, Tuple[int, ...]]]:
+    """``param_shapes`` of the saved ``params`` read from orbax's ``default/_METADATA`` JSON
+    (no array file is opened); ``None`` where that file holds no shapes (older orbax)."""
+    p = os.path.join(step_dir, "default", "_METADATA")
+    try:
+        with open(p) as f:
+            tree = json.load(f)["tree_metadata"]
+        out = {}
+        for entry in tree.values():
+            keys = [str(k["key"]) for k in entry["key_metadata"]]
+            if keys and keys[0] == "params":
+                shape = entry["value_metadata"].get("write_shape")
+                if shape is None:
+                    return None
+                out["/".join(keys[1:])] = tuple(int(d) for d in shape)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        raise _err("corrupt checkpoint", p, "orbax's tree metadata is missing or damaged; use another step "
+                   "or retrain") from None
+    if not out:
+        raise _err("corrupt checkpoint", p, "the saved tree holds no 'params'")
+    return out
 
 
 def restore_checkpoint(mngr, step: int, params_like, opt_state_like, mesh=None):
@@ -110,6 +198,7 @@ def restore_checkpoint(mngr, step: int, params_like, opt_state_like, mesh=None):
     """
     import orbax.checkpoint as ocp
 
+    check_file_list(os.path.join(str(mngr.directory), str(int(step))))
     sharding = None
     if mesh is not None:
         from dfmjax.distributed import replicated_sharding, to_host
@@ -317,13 +406,15 @@ def validate_checkpoint(path: str) -> Tuple[TrainConfig, str, int]:
     cfg = read_config(workdir)
     step_dir = os.path.join(workdir, "checkpoints", str(step))
     _check_commit(step_dir, step)
-    try:
-        tree = _tree_metadata(step_dir)
-        params_meta = tree["params"]
-    except Exception as e:  # noqa: BLE001 - orbax/tensorstore errors run to many lines
-        raise _err("corrupt checkpoint", step_dir, f"its tree cannot be read ({type(e).__name__}: "
-                   f"{str(e).strip().splitlines()[0][:200] if str(e).strip() else ''})") from None
-    _check_shapes(cfg, param_shapes(params_meta), step_dir)
+    check_file_list(step_dir)
+    shapes = _saved_param_shapes(step_dir)
+    if shapes is None:
+        try:
+            shapes = param_shapes(_tree_metadata(step_dir)["params"])
+        except Exception as e:  # noqa: BLE001 - orbax/tensorstore errors run to many lines
+            raise _err("corrupt checkpoint", step_dir, f"its tree cannot be read ({type(e).__name__}: "
+                       f"{str(e).strip().splitlines()[0][:200] if str(e).strip() else ''})") from None
+    _check_shapes(cfg, shapes, step_dir)
     return cfg, workdir, step
 
 

@@ -1,7 +1,9 @@
-"""The dual Siamese network: two feature extractors with separate weights, six maps.
+"""The dual Siamese network: two feature extractors (separate weights, or one network and
+its mirror image), six maps.
 
-Functional throughout: parameters are a dict ``{"feat1": ..., "feat2": ...}``
-of two independent backbone parameter trees built by the same code;
+Functional throughout: parameters are a dict ``{"feat1": ..., "feat2": ...}`` of two
+independent backbone parameter trees built by the same code (only ``"feat1"`` with
+``ModelConfig.branches="mirror"``);
 :func:`shape_descriptors` maps (parameters, one shape's inputs) to spectral
 descriptors and :func:`pair_fmaps` maps two shapes to the six functional maps
 of docs/method.md §3. Batching over pairs is ``jax.vmap`` of these by the caller.
@@ -43,12 +45,36 @@ class ModelConfig:
       backbone_cfg: keyword arguments of the backbone's config dataclass.
       k: spectral basis size of the functional maps (paper: 30).
       lam: Laplacian-commutativity weight of the regularised solve (paper: 1e-3).
+      branches: ``"independent"`` (the paper: Feat1 and Feat2 are two networks with
+        their own weights) or ``"mirror"``: one network, and Feat2 is Feat1 *seen on the
+        mirror image of the shape*. For DiffusionNet on intrinsic input (WKS) the only
+        orientation-aware weights are the gradient rotations ``A_im``, and reversing a
+        shape's orientation conjugates its tangent gradients, which is the same as
+        negating ``A_im``: so Feat2 = Feat1 with ``A_im -> -A_im``, with no second
+        pre-processing. Then for any orientation-reversing isometry S of a shape,
+        ``Feat2(x) = Feat1(S x)``: the self map is orientation-reversing by construction,
+        which is what lets the symmetric and self maps be learned without labels
+        (:mod:`dfmjax.unsupervised`). Needs DiffusionNet with gradient rotations and
+        input without xyz.
     """
 
     backbone: str = "diffusionnet"
     backbone_cfg: Tuple[Tuple[str, Any], ...] = ()
     k: int = 30
     lam: float = 1e-3
+    branches: str = "independent"
+
+    def __post_init__(self):
+        from dfmjax.errors import DfmError
+
+        if self.branches not in BRANCHES:
+            raise DfmError(f"unknown branches {self.branches!r}: expected one of {', '.join(BRANCHES)}")
+        if self.branches == "mirror":
+            bc = self.backbone_config() if self.backbone == "diffusionnet" else None
+            if bc is None or not (bc.gradient_features and bc.gradient_rotations) or "xyz" in bc.input or bc.point_cloud:
+                raise DfmError("branches='mirror' needs the diffusionnet backbone with gradient features and "
+                               "rotations, on a mesh, with intrinsic input (input='wks'); got "
+                               f"{self.backbone} {dict(self.backbone_cfg)}")
 
     def backbone_module(self):
         return backbone_spec(self.backbone).module
@@ -77,6 +103,8 @@ class ModelConfig:
     def to_json(self) -> str:
         d = dataclasses.asdict(self)
         d["backbone_cfg"] = dict(self.backbone_cfg)
+        if d["branches"] == "independent":  # configs written before the field existed stay equal
+            del d["branches"]
         return json.dumps(d, sort_keys=True)
 
     @staticmethod
@@ -84,6 +112,18 @@ class ModelConfig:
         d = json.loads(s)
         d["backbone_cfg"] = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in d["backbone_cfg"].items()))
         return ModelConfig(**d)
+
+
+BRANCHES = ("independent", "mirror")
+
+
+def mirror_params(p: Dict[str, Any]) -> Dict[str, Any]:
+    """Feat1's parameters as Feat1 sees the mirror image: every ``grad_im`` leaf negated
+    (see ``ModelConfig.branches``)."""
+    def flip(path, x):
+        return -x if any(getattr(k, "key", None) == "grad_im" for k in path) else x
+
+    return jax.tree_util.tree_map_with_path(flip, p)
 
 
 def _net(cfg: ModelConfig):
@@ -101,6 +141,8 @@ def init_params(key: jax.Array, cfg: ModelConfig, record: Dict[str, np.ndarray])
     net = _net(cfg)
     x = jax.tree_util.tree_map(jnp.asarray, _backbone_inputs(record))
     init = jax.jit(net.init)  # compiled: eager Flax init is very slow on CPU
+    if cfg.branches == "mirror":
+        return {"feat1": init(k1, x)["params"]}
     return {"feat1": init(k1, x)["params"], "feat2": init(k2, x)["params"]}
 
 
@@ -109,7 +151,8 @@ def shape_features(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str, j
     net = _net(cfg)
     x = _backbone_inputs(record)
     f1 = net.apply({"params": params["feat1"]}, x)
-    f2 = net.apply({"params": params["feat2"]}, x)
+    p2 = mirror_params(params["feat1"]) if cfg.branches == "mirror" else params["feat2"]
+    f2 = net.apply({"params": p2}, x)
     return f1, f2
 
 

@@ -287,3 +287,45 @@ def test_reflection_distinguished_on_faust(faust_root):
     assert res[False]["mirror"] < 1e-3, res
     assert res[True]["mirror"] > 0.1, res
     assert res[True]["sym_over_rand"] > 1.15 * res[False]["sym_over_rand"], res
+
+
+def test_mirror_branch_is_feat1_on_the_mirror_image(blob):
+    """``ModelConfig.branches="mirror"``: Feat2 on a shape equals Feat1 on its mirror image
+    (reflected, faces re-wound so that it stays outward) at the same vertex, and differs
+    from Feat1 on the shape itself (the network is orientation-aware)."""
+    from dfmjax.batching import bank_from_meshes
+    from dfmjax.model import ModelConfig, init_params, mirror_params, shape_features
+
+    cfg = ModelConfig(backbone="diffusionnet", k=8, branches="mirror", backbone_cfg=(
+        ("input", "wks"), ("width", 8), ("n_blocks", 2), ("out_dim", 5), ("k_eig", 16), ("mlp_depth", 1)))
+    mirror = Mesh(blob.vertices * np.array([-1.0, 1.0, 1.0]), blob.faces[:, ::-1], "blob_mirror")
+    bank = bank_from_meshes([blob, mirror], cfg, use_cache=False)
+    np.testing.assert_array_equal(bank.records["vertex_idx"][0], bank.records["vertex_idx"][1])
+    rec = [{k: jnp.asarray(v[i]) for k, v in bank.records.items()} for i in range(2)]
+    params = init_params(jax.random.PRNGKey(0), cfg, rec[0])
+    assert set(params) == {"feat1"}
+    # larger rotations than at initialisation, so that orientation matters clearly
+    params = {"feat1": jax.tree_util.tree_map(lambda a, b: a + 4.0 * (a - b), params["feat1"],
+                                              mirror_params(params["feat1"]))}
+    feats = jax.jit(lambda p, r: shape_features(p, cfg, r))
+    f1, f2 = map(np.asarray, feats(params, rec[0]))
+    g1, g2 = map(np.asarray, feats(params, rec[1]))
+    scale = np.abs(f1).max()
+    assert np.abs(f2 - g1).max() < 1e-4 * scale and np.abs(f1 - g2).max() < 1e-4 * scale
+    assert np.abs(f1 - f2).max() > 1e-2 * scale
+
+
+def test_mirror_branch_needs_an_orientation_aware_intrinsic_network():
+    from dfmjax.errors import DfmError
+    from dfmjax.model import ModelConfig
+
+    with pytest.raises(DfmError, match="branches='mirror'.*intrinsic"):
+        ModelConfig(backbone="diffusionnet", backbone_cfg=(("input", "xyz"),), branches="mirror")
+    with pytest.raises(DfmError, match="branches='mirror'"):
+        ModelConfig(backbone="diffusionnet", backbone_cfg=(("input", "wks"), ("gradient_rotations", False)),
+                    branches="mirror")
+    with pytest.raises(DfmError, match="unknown branches"):
+        ModelConfig(branches="twins")
+    assert "branches" not in ModelConfig().to_json()  # old configs stay byte-equal
+    m = ModelConfig(backbone_cfg=(("input", "wks"),), branches="mirror")
+    assert ModelConfig.from_json(m.to_json()) == m

@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 
+import jax
 import numpy as np
 import pytest
 
@@ -174,6 +175,12 @@ def world(tmp_path_factory):
     for p in glob.glob(os.path.join(w.ck_corrupt, step_dir, "default", "**", "d", "*"), recursive=True):
         data = open(p, "rb").read()
         open(p, "wb").write(data[: len(data) // 2])
+    w.ck_bitflip = copy("ck_bitflip")  # one byte of the largest array file changed, size kept
+    p = max(glob.glob(os.path.join(w.ck_bitflip, step_dir, "default", "**", "d", "*"), recursive=True),
+            key=os.path.getsize)
+    data = bytearray(open(p, "rb").read())
+    data[len(data) // 2] ^= 0xFF
+    open(p, "wb").write(bytes(data))
     w.ck_nan = _rewrite_params(w.run, os.path.join(base, "ck_nan"), lambda x: x * np.nan)
     w.ck_badjson = os.path.join(base, "ck_badjson")
     os.makedirs(os.path.join(w.ck_badjson, "checkpoints"))
@@ -266,6 +273,8 @@ CASES = {
     "ckpt_missing_step": (lambda w: _match(w, w.a, w.b, ck=os.path.join(w.run, "checkpoints", "99")),
                           ["no step 99", "steps 1, 2"]),
     "ckpt_corrupt": (lambda w: _eval(w, ck=w.ck_corrupt), ["corrupt checkpoint", "ck_corrupt"]),
+    "ckpt_one_byte_damaged": (lambda w: _match(w, w.a, w.b, ck=w.ck_bitflip),
+                              ["corrupt checkpoint", "ck_bitflip", "damaged"]),
     "ckpt_nan_weights": (lambda w: _match(w, w.a, w.b, ck=w.ck_nan), ["NaN/inf weights"]),
     "coordinates_1e200": (lambda w: _match(w, w.mesh["huge"], w.b), ["huge.off", "magnitude", "rescale"]),
     "non_manifold_vertex": (lambda w: _match(w, w.a, w.mesh["glued"]), ["glued.off", "non-manifold vertices"]),
@@ -364,6 +373,28 @@ def test_unwritable_folder_also_refused_by_permissions(tmp_path):
         assert os.listdir(ro) == []
     finally:
         ro.chmod(0o700)
+
+
+def test_checkpoint_file_list_written_and_optional(world, tmp_path):
+    """Every saved step records its files; a step without the record (older checkpoints, or a
+    kill between orbax's commit and the record) still validates and loads through orbax."""
+    from dfmjax import checkpoint as ck
+
+    step_dir = os.path.join(world.run, "checkpoints", "2")
+    listed = json.load(open(os.path.join(step_dir, ck.FILE_LIST)))["files"]
+    on_disk = {os.path.relpath(os.path.join(r, n), step_dir) for r, _, ns in os.walk(step_dir) for n in ns}
+    assert set(listed) == on_disk - {ck.FILE_LIST} and len(listed) > 3
+    assert ck.check_file_list(step_dir) is True
+    legacy = str(tmp_path / "legacy")
+    shutil.copytree(world.run, legacy)
+    for s in ck.committed_steps(os.path.join(legacy, "checkpoints")):
+        os.remove(os.path.join(legacy, "checkpoints", str(s), ck.FILE_LIST))
+    assert ck.check_file_list(os.path.join(legacy, "checkpoints", "2")) is False
+    _, params, step = ck.load_params(legacy)
+    _, params_ref, _ = ck.load_params(world.run)
+    assert step == 2
+    for x, y in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(params_ref)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def test_check_is_fast_in_process(world):
