@@ -30,6 +30,13 @@ KEYS = ("n_pairs", "direct_raw", "direct_zoomout", "symmetric_zoomout", "self_sy
 TARGETS = {"direct_zoomout": 2.0, "symmetric_zoomout": 3.5, "self_symmetry_zoomout": 3.0}
 
 
+# generalisation row -> (row here, training run, config): the models trained without labels
+UNSUP_ROWS = {
+    "unsup": ("faust_unsupervised", "faust_unsup", "faust_unsup.py"),
+    "unsup_mirror": ("faust_unsupervised_mirror", "faust_unsup_mirror", "faust_unsup_mirror.py"),
+}
+
+
 def _rec(row, s):
     p = os.path.join(GEN, row, f"{s}.json")
     return json.load(open(p)) if os.path.isfile(p) else None
@@ -53,14 +60,14 @@ def main():
     from dfmjax.cache import atomic_write_text
 
     rows, lines = {}, []
-    rec = _rec("unsup", "faust_test")
-    if rec:
-        rows["faust_unsupervised"] = dict({k: rec["cell"][k] for k in KEYS}, used_ground_truth=False,
-                                          checkpoint=rec["checkpoint"], training=_history("faust_unsup"),
-                                          command="python experiments/train.py --config experiments/configs/"
-                                                  "faust_unsup.py --workdir benchmarks/runs/faust_unsup; "
-                                                  "python experiments/generalisation.py --models "
-                                                  f"unsup={rec['checkpoint']} --sets faust_test")
+    for gen_row, (name, run, config) in UNSUP_ROWS.items():
+        rec = _rec(gen_row, "faust_test")
+        if rec:
+            rows[name] = dict({k: rec["cell"][k] for k in KEYS}, used_ground_truth=False,
+                              checkpoint=rec["checkpoint"], training=_history(run),
+                              command=f"python experiments/train.py --config experiments/configs/{config} "
+                                      f"--workdir benchmarks/runs/{run}; python experiments/generalisation.py "
+                                      f"--models {gen_row}={rec['checkpoint']} --sets faust_test")
     for row in sorted(d for d in os.listdir(GEN) if "+tta" in d) if os.path.isdir(GEN) else []:
         base = row.split("+tta")[0]
         for f in sorted(os.listdir(os.path.join(GEN, row))):
@@ -99,6 +106,14 @@ def main():
                       f"{1000 * timing['unsupervised_step_s']:.0f} ms a step = "
                       f"{timing['unsupervised_over_supervised']}× a supervised step), preparation of both shapes "
                       f"{timing['prepare_s']} s; target 120 s."]
+    curves = [(n, r["training"]) for n, r in rows.items() if r.get("training")]
+    if curves:
+        lines += ["", "Training (validation split tr_reg_070-079, 8 pairs, raw maps, ground truth read for scoring "
+                      "only): step: direct / symmetric / self-symmetry", ""]
+        for n, t in curves:
+            pts = ", ".join(f"{v['step']}: {f(v['val'].get('direct'))} / {f(v['val'].get('symmetric'))} / "
+                            f"{f(v['val'].get('self_symmetry'))}" for v in t["val_curve"])
+            lines.append(f"- {n} ({t['steps']} steps, {t['wall_s'] / 60:.0f} min): {pts}")
     lines += ["", "Not run yet: " + "; ".join(f"{k} ({v})" for k, v in doc["not_run"].items()), "",
               f"Rendered by `{doc['command']}`."]
     atomic_write_text(os.path.join(RES, "unsupervised.json"), json.dumps(doc, indent=1))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import sys
 import time
 from typing import Callable, Dict, Optional, Sequence, Tuple
@@ -67,10 +68,12 @@ def evaluate_learned(workdir: str, step: int, ds, pairs: Sequence[Tuple[str, str
         return res
     log(f"[learned] evaluating step {step} on {len(pairs)} pairs ({geodesics} geodesics)")
     matcher = Matcher.from_checkpoint(workdir)
-    res = evaluate(matcher, ds, pairs, geodesics=geodesics, refine=True, progress=progress, workers=workers)
+    res = evaluate(matcher, ds, pairs, geodesics=geodesics, refine=True, progress=progress, workers=workers,
+                   records_dir=base + "_pairs")  # per-pair records: a killed run resumes where it stopped
     lm = res.pop("_landmark_errors")
     atomic_save_npz(base + ".npz", **{f"{s}/{k}": np.asarray(v, np.float32) for s, d in lm.items() for k, v in d.items()})
     atomic_json(base + ".json", res)
+    shutil.rmtree(base + "_pairs", ignore_errors=True)
     res["_landmark_errors"] = lm
     return res
 
