@@ -132,7 +132,7 @@ def test_readme_layer_table_matches(graph):
 
 
 #: Modules allowed over the limit for now, with the reason (the list should only shrink).
-KNOWN_LONG = {"dfmjax.features.kpconv": "the KPConv backbone (owned with the features; its split is pending)"}
+KNOWN_LONG: dict = {}  # module -> why it may stay long (none today)
 
 
 def test_no_library_module_over_about_500_lines():
