@@ -30,7 +30,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", default=os.path.join(REPO, "dfmjax", "pretrained", "faust_xyz"))
+    ap.add_argument("--checkpoint", default=os.path.join(REPO, "dfmjax", "pretrained", "faust_wks"))
     ap.add_argument("--data_root", default=os.path.join(REPO, "..", "shared", "data", "FAUST_r"))
     ap.add_argument("--pair", default="tr_reg_080,tr_reg_081")
     ap.add_argument("--repeats", type=int, default=5)

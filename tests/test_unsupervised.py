@@ -44,6 +44,8 @@ TINY_WKS = ModelConfig(
     backbone_cfg=(("preset", "cpu"), ("input", "wks"), ("width", 24), ("n_blocks", 2), ("out_dim", 32), ("k_eig", 48)),
     k=20,
 )
+# the recipe the README recommends without labels: one network and its mirror image
+TINY_WKS_MIRROR = dataclasses.replace(TINY_WKS, branches="mirror")
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +140,7 @@ def test_config_refuses_unknown_terms_and_negative_weights():
 
 @pytest.fixture(scope="module")
 def unsup_run(unlabelled, tmp_path_factory):
-    cfg = TrainConfig(model=TINY_WKS, data_root=unlabelled.root, steps=40, lr=3e-3, lr_end=1e-3, n_val_pairs=0,
+    cfg = TrainConfig(model=TINY_WKS_MIRROR, data_root=unlabelled.root, steps=40, lr=3e-3, lr_end=1e-3, n_val_pairs=0,
                       loss="unsupervised", batch_pairs=2)
     wd = str(tmp_path_factory.mktemp("unsup_run"))
     params, _ = train(cfg, wd, ckpt_every=20, log_every=5, progress=False, log=lambda s: None)
