@@ -32,9 +32,14 @@ TARGETS = {"direct_zoomout": 2.0, "symmetric_zoomout": 3.5, "self_symmetry_zoomo
 
 # generalisation row -> (row here, training run, config): the models trained without labels
 UNSUP_ROWS = {
-    "unsup": ("faust_unsupervised", "faust_unsup", "faust_unsup.py"),
-    "unsup_mirror": ("faust_unsupervised_mirror", "faust_unsup_mirror", "faust_unsup_mirror.py"),
+    "unsup_mirror": ("faust_unsupervised", "faust_unsup_mirror", "faust_unsup_mirror.py"),  # the recipe
+    "unsup": ("faust_unsupervised_independent_branches", "faust_unsup", "faust_unsup.py"),
 }
+
+
+# the same for TOSCA (the 4 clean training horses of runs/horses_clean; horse15 pairs)
+HORSE_ROWS = {"unsup_mirror": ("tosca_animals_unsupervised", "tosca_horses_unsup_mirror",
+                               "tosca_horses_unsup_mirror.py")}
 
 
 def _rec(row, s):
@@ -63,11 +68,24 @@ def main():
     for gen_row, (name, run, config) in UNSUP_ROWS.items():
         rec = _rec(gen_row, "faust_test")
         if rec:
+            sup = _rec("wks", "faust_test")
             rows[name] = dict({k: rec["cell"][k] for k in KEYS}, used_ground_truth=False,
                               checkpoint=rec["checkpoint"], training=_history(run),
+                              supervised_same_pairs={k: sup["cell"][k] for k in KEYS} if sup else None,
                               command=f"python experiments/train.py --config experiments/configs/{config} "
                                       f"--workdir benchmarks/runs/{run}; python experiments/generalisation.py "
                                       f"--models {gen_row}={rec['checkpoint']} --sets faust_test")
+    for gen_row, (name, run, config) in HORSE_ROWS.items():
+        rec = _rec(gen_row, "horse15")
+        if rec:
+            sup = _rec("wks", "horse15")
+            rows[name] = dict({k: rec["cell"][k] for k in KEYS}, used_ground_truth=False, set="horse15",
+                              checkpoint=rec["checkpoint"], training=_history(run),
+                              supervised_same_pairs={k: sup["cell"][k] for k in KEYS} if sup else None,
+                              command=f"python experiments/train.py --config experiments/configs/{config} "
+                                      f"--workdir benchmarks/runs/{run}; python experiments/generalisation.py "
+                                      f"--models {gen_row}=<its FAUST_r run> --horse_models "
+                                      f"{gen_row}={rec['checkpoint']} --sets horse15")
     for row in sorted(d for d in os.listdir(GEN) if "+tta" in d) if os.path.isdir(GEN) else []:
         base = row.split("+tta")[0]
         for f in sorted(os.listdir(os.path.join(GEN, row))):
@@ -84,17 +102,18 @@ def main():
     timing = json.load(open(os.path.join(RES, "adapt.json"))) if os.path.isfile(os.path.join(RES, "adapt.json")) else {}
     doc = {"rows": rows, "adapt_200_steps_s": timing.get("adapt_200_steps_s"), "adapt_timing": timing or None,
            "targets": {"faust_unsupervised": TARGETS, "adapt_200_steps_s": 120.0},
-           "not_run": {"tosca_animals_unsupervised": "not trained yet (CPU time went to FAUST_r)",
+           "not_run": {"faust_380_pairs": "the FAUST_r rows are on the 20-pair cycle subset of the test split, "
+                                          "not on all 380 pairs (about 15 s a pair here with ZoomOut)",
                        "ablation": "not run yet: one training per dropped term on the validation split"},
            "command": "python benchmarks/report_unsupervised.py"}
     f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     lines += ["# Learning without labels (issue 13)", "",
               "×100, exact geodesics on 500 fixed template rows, FAUST_r: the 20-pair cycle subset of the test "
               "split (dfmjax.generalisation); nothing below read a correspondence file except the scoring.", "",
-              "| row | pairs | direct raw | direct + ZO | symmetric + ZO | self-symmetry + ZO | without adaptation (raw · ZO d/s/self) |",
+              "| row | pairs | direct raw | direct + ZO | symmetric + ZO | self-symmetry + ZO | without adaptation, or supervised on the same pairs (raw · ZO d/s/self) |",
               "|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
-        w = r.get("without_adaptation")
+        w = r.get("without_adaptation") or r.get("supervised_same_pairs")
         wtxt = "–" if not w else (f"{f(w['direct_raw'])} · {f(w['direct_zoomout'])} / {f(w['symmetric_zoomout'])} / "
                                   f"{f(w['self_symmetry_zoomout'])}")
         lines.append(f"| {name} | {r['n_pairs']} | {f(r['direct_raw'])} | {f(r['direct_zoomout'])} | "
