@@ -16,6 +16,7 @@ import trimesh
 
 from dfmjax.features import get_backbone
 from dfmjax.features import kpconv as K
+from dfmjax.features import kpconv_ops
 from dfmjax.features import pyramid as P
 from dfmjax.mesh import Mesh
 
@@ -101,7 +102,7 @@ def test_kpconv_matches_naive_reference():
 
 def test_kernel_disposition_is_deterministic_and_spread():
     a = K.kernel_disposition(15, 42)
-    K._kernel_disposition_cached.cache_clear()
+    kpconv_ops._kernel_disposition_cached.cache_clear()
     b = K.kernel_disposition(15, 42)
     np.testing.assert_array_equal(a, b)
     assert a.shape == (15, 3)
