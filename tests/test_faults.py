@@ -247,6 +247,11 @@ def _eval(w, *extra, ck=None, root=None, out="OUT/res.json"):
     return ("evaluate.py", ["--checkpoint", ck or w.run, "--data_root", root or w.fam, "--out", out, *extra])
 
 
+def _train(w, *extra):
+    return ("train.py", ["--config", os.path.join(REPO, "experiments", "configs", "synthetic.py"),
+                         "--data_root", w.fam, "--workdir", "OUT/run", *extra])
+
+
 def _prep(w, *extra, root=None):
     return ("prepare.py", ["--data_root", root or w.fam, *extra])
 
@@ -275,6 +280,10 @@ CASES = {
     "ckpt_corrupt": (lambda w: _eval(w, ck=w.ck_corrupt), ["corrupt checkpoint", "ck_corrupt"]),
     "ckpt_one_byte_damaged": (lambda w: _match(w, w.a, w.b, ck=w.ck_bitflip),
                               ["corrupt checkpoint", "ck_bitflip", "damaged"]),
+    "train_batch_pairs_0": (lambda w: _train(w, "--batch_pairs", "0"), ["batch_pairs", "0", ">= 1"]),
+    "train_batch_pairs_negative": (lambda w: _train(w, "--batch_pairs", "-1"), ["batch_pairs", "-1", ">= 1"]),
+    "train_steps_negative": (lambda w: _train(w, "--steps", "-5"), ["steps", "-5", ">= 1"]),
+    "train_steps_0": (lambda w: _train(w, "--steps", "0"), ["steps", "0", ">= 1"]),
     "ckpt_nan_weights": (lambda w: _match(w, w.a, w.b, ck=w.ck_nan), ["NaN/inf weights"]),
     "coordinates_1e200": (lambda w: _match(w, w.mesh["huge"], w.b), ["huge.off", "magnitude", "rescale"]),
     "non_manifold_vertex": (lambda w: _match(w, w.a, w.mesh["glued"]), ["glued.off", "non-manifold vertices"]),
