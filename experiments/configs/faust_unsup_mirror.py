@@ -10,22 +10,13 @@ the self map orientation-reversing from the first step.
 No correspondence file of a training shape is read. Trained on ``fit`` (tr_reg_000-069);
 the 8 ``val`` pairs (tr_reg_070-079) are scored with ground truth for model selection only."""
 
-from dfmjax.model import ModelConfig
+import dataclasses
+import os
+
+from dfmjax.cli import load_config_file
 from dfmjax.train import TrainConfig
 
 
 def get_config() -> TrainConfig:
-    return TrainConfig(
-        model=ModelConfig(backbone="diffusionnet", backbone_cfg=(("input", "wks"), ("preset", "cpu")), k=30, lam=1e-3,
-                          branches="mirror"),
-        data_root="../shared/data/FAUST_r",
-        split="fit",
-        val_split="val",
-        loss="unsupervised",
-        loss_cfg=(),
-        batch_pairs=4,
-        steps=1000,
-        lr=1e-3,
-        lr_end=1e-4,
-        n_val_pairs=8,
-    )
+    base = load_config_file(os.path.join(os.path.dirname(os.path.abspath(__file__)), "faust_unsup.py"))
+    return dataclasses.replace(base, model=dataclasses.replace(base.model, branches="mirror"), steps=1000)

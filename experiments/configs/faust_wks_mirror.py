@@ -9,20 +9,13 @@ rate decays over them), half of ``faust_wks.py``'s budget, for lack of CPU time.
 Model selection as in ``faust_wks.py``: trained on ``fit`` (tr_reg_000-069), validated on 8
 pairs of ``val`` (tr_reg_070-079); the test split is not read here."""
 
-from dfmjax.model import ModelConfig
+import dataclasses
+import os
+
+from dfmjax.cli import load_config_file
 from dfmjax.train import TrainConfig
 
 
 def get_config() -> TrainConfig:
-    return TrainConfig(
-        model=ModelConfig(backbone="diffusionnet", backbone_cfg=(("input", "wks"), ("preset", "cpu")), k=30, lam=1e-3,
-                          branches="mirror"),
-        data_root="../shared/data/FAUST_r",
-        split="fit",
-        val_split="val",
-        batch_pairs=4,
-        steps=1000,
-        lr=1e-3,
-        lr_end=1e-4,
-        n_val_pairs=8,
-    )
+    base = load_config_file(os.path.join(os.path.dirname(os.path.abspath(__file__)), "faust_wks.py"))
+    return dataclasses.replace(base, model=dataclasses.replace(base.model, branches="mirror"), steps=1000)

@@ -7,21 +7,14 @@ TOSCA_animals ships no train/test split; ``runs/horses_clean`` is the carve-out 
 ``experiments/make_subset.py`` (see ``tosca_horses_wks.py``), whose test horses include the
 rearing horse15."""
 
-from dfmjax.model import ModelConfig
+import dataclasses
+import os
+
+from dfmjax.cli import load_config_file
 from dfmjax.train import TrainConfig
 
 
 def get_config() -> TrainConfig:
-    return TrainConfig(
-        model=ModelConfig(backbone="diffusionnet", backbone_cfg=(("input", "wks"), ("preset", "cpu"), ("up_axis", 2)),
-                          k=30, lam=1e-3, branches="mirror"),
-        data_root="runs/horses_clean",
-        split="train",
-        loss="unsupervised",
-        loss_cfg=(),
-        batch_pairs=4,
-        steps=600,
-        lr=1e-3,
-        lr_end=1e-4,
-        n_val_pairs=0,
-    )
+    base = load_config_file(os.path.join(os.path.dirname(os.path.abspath(__file__)), "tosca_horses_wks.py"))
+    return dataclasses.replace(base, model=dataclasses.replace(base.model, branches="mirror"), loss="unsupervised",
+                               loss_cfg=())
