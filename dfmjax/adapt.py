@@ -20,6 +20,7 @@ stops the adaptation with :class:`dfmjax.train.TrainingDiverged`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -80,6 +81,15 @@ def adapt_train_config(model: ModelConfig, acfg: AdaptConfig, data_root: str = "
                        augment=acfg.augment, n_val_pairs=0, loss="unsupervised", loss_cfg=acfg.loss_cfg)
 
 
+@functools.lru_cache(maxsize=8)
+def _adapt_step(tcfg: TrainConfig):
+    """The optimiser and the jitted step of one adaptation config, built once per config:
+    a second adaptation with the same settings (another pair, the matcher's ``adapt=``)
+    reuses the compiled step instead of tracing and compiling it again."""
+    optimizer = make_optimizer(tcfg)
+    return optimizer, make_bank_step(tcfg, optimizer)
+
+
 def adapt(model: ModelConfig, params, bank: ShapeBank, acfg: AdaptConfig = AdaptConfig(), progress: bool = True,
           log: Optional[Callable[[str], None]] = None, return_state: bool = False):
     """Fine-tune ``params`` on the shapes of ``bank`` with the unsupervised loss.
@@ -105,9 +115,8 @@ def adapt(model: ModelConfig, params, bank: ShapeBank, acfg: AdaptConfig = Adapt
         raise DfmError("test-time adaptation needs the shapes' orientation tensors "
                        "(build the bank with orient_fn=dfmjax.unsupervised.orientation_tensor)")
     tcfg = adapt_train_config(model, acfg)
-    optimizer = make_optimizer(tcfg)
+    optimizer, step_fn = _adapt_step(tcfg)
     opt_state = optimizer.init(params)
-    step_fn = make_bank_step(tcfg, optimizer)
     dbank = device_bank(bank, tcfg)
     base_key = jax.random.PRNGKey(acfg.seed)
     losses = np.zeros(acfg.steps, np.float32)

@@ -47,6 +47,8 @@ def define_flags() -> None:
     flags.DEFINE_string("target", None, "Target mesh b. Required.")
     flags.DEFINE_string("out_dir", "matches", "Output folder.")
     flags.DEFINE_integer("k_refine", 100, "ZoomOut's final basis size (0: no refinement).")
+    flags.DEFINE_integer("refine_samples", 0, "ZoomOut's iterations on this many farthest-point samples per shape "
+                         "(0: every vertex, the paper's protocol; 2000: Matcher.FAST, several times faster).")
     flags.DEFINE_integer("up_axis", 1, "Vertical axis of the meshes, for the figure (0 = x, 1 = y, 2 = z; FAUST_r: 1).")
     flags.DEFINE_bool("ply", True, "Also write the colour transfer as coloured PLY meshes.")
 
@@ -139,6 +141,7 @@ def main(argv) -> None:
         if not getattr(FLAGS, f):
             raise DfmError(f"--{f} is required")
     preflight.check_int("--k_refine", FLAGS.k_refine, 0, why="0 turns refinement off")
+    preflight.check_int("--refine_samples", FLAGS.refine_samples, 0, why="0 iterates on every vertex")
     preflight.check_int("--up_axis", FLAGS.up_axis, 0, 2, why="0 = x, 1 = y, 2 = z")
     preflight.check_output_dir(FLAGS.out_dir, "--out_dir")
     # 2. the meshes, then the checkpoint against its config, then the meshes against the model
@@ -154,18 +157,20 @@ def main(argv) -> None:
     preflight.check_vertex_counts([(FLAGS.source, a.n_vertices), (FLAGS.target, b.n_vertices)], need, reason,
                                   hint="use a finer mesh" + (" or a smaller --k_refine" if FLAGS.k_refine else ""))
     sa, sb = output_stems(a, b)
-    if FLAGS.k_refine:
+    if FLAGS.k_refine and not FLAGS.refine_samples:
         na, nb = a.n_vertices, b.n_vertices
         slow = preflight.slow_zoomout_warning([(na, nb), (nb, na), (na, nb), (nb, na), (na, na), (nb, nb)], k,
                                               FLAGS.k_refine, 1, f"{sa} ({na:,} vertices) and {sb} ({nb:,} vertices)")
         if slow:
-            print(f"warning: {slow}", file=sys.stderr, flush=True)
+            print(f"warning: {slow} (--refine_samples 2000 iterates on samples instead)", file=sys.stderr, flush=True)
     if sa != a.name:
         print(f"note: source and target are both named {a.name!r}: writing {sa}.* and {sb}.*", file=sys.stderr)
     # 3. the work
     from dfmjax.inference import Matcher
+    from dfmjax.refine import RefineConfig
 
-    matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine)
+    matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine,
+                      refinement=RefineConfig(n_samples=FLAGS.refine_samples))
     r = matcher.match(a, b)
     out = write_outputs(a, b, r, FLAGS.out_dir, (sa, sb), up_axis=FLAGS.up_axis, ply=FLAGS.ply)
     extra = f" and {len(out['ply'])} coloured PLY meshes" if out["ply"] else ""

@@ -30,6 +30,19 @@ def save_point_map(path: str, p2p: np.ndarray) -> None:
     atomic_write_text(path, "\n".join(str(int(i)) for i in p2p) + "\n")
 
 
+def _refinement_key(matcher) -> Dict:
+    """The matcher's refinement in the records' key, when it is not the paper's ZoomOut (the
+    default leaves the key as before, so records of earlier runs stay valid)."""
+    import dataclasses
+
+    from dfmjax.refine import RefineConfig
+
+    rc = getattr(matcher, "refinement", None)
+    if rc is None or rc == RefineConfig(k_end=rc.k_end, step=rc.step):
+        return {}
+    return {"refinement": dataclasses.asdict(rc)}
+
+
 def evaluate(
     matcher,
     dataset: ShapeDataset,
@@ -111,6 +124,7 @@ def evaluate(
         store = PairRecords(records_dir, settings_digest(
             matcher.params, model=matcher.model.to_json(), k_refine=matcher.k_refine,
             zoomout_step=matcher.zoomout_step, refine=bool(refine), geodesics=geodesics, root=dataset.root,
+            **_refinement_key(matcher),
             maps=bool(save_maps), stages=stages, v=1,
             **({} if landmark_rows is None else {"rows": np.asarray(landmark_rows).tolist()}),
             **({} if geodesic_cutoff is None else {"cutoff": float(geodesic_cutoff)}),

@@ -31,7 +31,8 @@ from dfmjax.mesh import Mesh
 from dfmjax.orientation import orient_mesh
 from dfmjax.model import ModelConfig, shape_descriptors, shape_record
 from dfmjax.pointmaps import p2p_from_fmap
-from dfmjax.zoomout import zoomout
+from dfmjax.refine import P2P_SPEC, RefineConfig, refine_six
+from dfmjax.surface import farthest_point_sample
 
 __all__ = ["Matcher", "PreparedShape", "MatchResult", "POINT_MAPS"]
 
@@ -49,6 +50,7 @@ class PreparedShape(NamedTuple):
     evals: np.ndarray  # (K,) float32
     mask: np.ndarray  # (N_pad,) float32
     mass: np.ndarray  # (N_pad,) float32 lumped vertex areas of the unit-area shape, 0 on padding
+    samples: Optional[np.ndarray] = None  # (s,) int32 farthest-point samples (sub-sampled ZoomOut only)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,14 +68,7 @@ class MatchResult:
 
 def _p2p_spec(name: str):
     """(C field, evecs of C's source, evecs of C's target): p2p_xy comes from C_yx (docs/method.md)."""
-    return {
-        "direct_ab": ("direct_nm", "b", "a"),
-        "direct_ba": ("direct_mn", "a", "b"),
-        "symmetric_ab": ("symmetric_nm", "b", "a"),
-        "symmetric_ba": ("symmetric_mn", "a", "b"),
-        "self_a": ("self_m", "a", "a"),
-        "self_b": ("self_n", "b", "b"),
-    }[name]
+    return P2P_SPEC[name]
 
 
 def _check_finite(name_a: str, name_b: str, maps, refined_ok) -> None:
@@ -97,14 +92,23 @@ class Matcher:
       k_refine: ZoomOut's final basis size (paper: 100); 0 disables refinement.
       zoomout_step: ZoomOut's basis increment (paper: 1).
       quantum: vertex/point counts are padded up to multiples of this.
+      refinement: how the maps are refined (:class:`dfmjax.refine.RefineConfig`; its
+        ``k_end`` and ``step`` are ``k_refine`` and ``zoomout_step``). Default: the
+        paper's ZoomOut on each map. ``Matcher.FAST`` iterates on 2,000 farthest-point
+        samples per shape (see ``benchmarks/results/refine_ablation.md`` for its cost in
+        accuracy and ``matcher.json`` for its speed).
     """
 
+    FAST = RefineConfig(n_samples=2000)
+
     def __init__(self, model: ModelConfig, params, k_refine: int = 100, zoomout_step: int = 1, quantum: int = 512,
-                 use_cache: bool = True):
+                 use_cache: bool = True, refinement: Optional[RefineConfig] = None):
         self.model = model
         self.params = params
         self.k_refine = int(k_refine)
         self.zoomout_step = int(zoomout_step)
+        self.refinement = dataclasses.replace(refinement or RefineConfig(), k_end=max(self.k_refine, 1),
+                                              step=self.zoomout_step)
         self.quantum = int(quantum)
         self.use_cache = use_cache
         self._mod = model.backbone_module()
@@ -147,7 +151,12 @@ class Matcher:
         mask[: mesh.n_vertices] = 1
         mass = np.zeros(n_pad, np.float32)
         mass[: mesh.n_vertices] = basis.mass
-        return PreparedShape(mesh.name, mesh.n_vertices, record, evecs, basis.evals.astype(np.float32), mask, mass)
+        samples = None
+        if self.refinement.n_samples:  # a fixed count (static shapes); a smaller mesh repeats samples
+            fps = farthest_point_sample(mesh.vertices, self.refinement.n_samples)
+            samples = np.resize(fps, self.refinement.n_samples).astype(np.int32)
+        return PreparedShape(mesh.name, mesh.n_vertices, record, evecs, basis.evals.astype(np.float32), mask, mass,
+                             samples)
 
     def descriptors(self, shape: PreparedShape):
         """Spectral descriptors ``(F̂1, F̂2)``, each ``(k, D)``, of a prepared shape."""
@@ -158,23 +167,22 @@ class Matcher:
     def _pair_fn(self, which: Tuple[str, ...], refine: bool):
         key = (which, refine)
         if key not in self._pair_jit:
-            k, lam, k_end, step = self.model.k, self.model.lam, self.k_refine, self.zoomout_step
+            k, lam, rcfg = self.model.k, self.model.lam, self.refinement
 
-            def fn(desc_a, desc_b, evals_a, evals_b, evecs_a, evecs_b, mask_a, mask_b, mass_a, mass_b):
+            def fn(desc_a, desc_b, evals_a, evals_b, evecs_a, evecs_b, mask_a, mask_b, mass_a, mass_b, samp_a, samp_b):
                 maps = six_fmaps(desc_a[0], desc_a[1], desc_b[0], desc_b[1], evals_a[:k], evals_b[:k], lam)
                 ev = {"a": (evecs_a, mask_a, mass_a), "b": (evecs_b, mask_b, mass_b)}
-                raw, refined, refined_ok = {}, {}, {}
+                raw = {}
                 for name in which:
                     field, src, tgt = _p2p_spec(name)
-                    C = getattr(maps, field)
-                    (e_src, m_src, _), (e_tgt, m_tgt, w_tgt) = ev[src], ev[tgt]
                     # p2p from C_src->tgt sends tgt vertices to src vertices.
-                    raw[name] = p2p_from_fmap(C, e_src, e_tgt, mask_a=m_src)
-                    if refine:
-                        # mass-weighted refit, as pyFM's mesh ZoomOut
-                        C_end, refined[name] = zoomout(C, e_src, e_tgt, k_end=k_end, step=step, mass_b=w_tgt,
-                                                       mask_a=m_src, mask_b=m_tgt)
-                        refined_ok[name] = jnp.isfinite(C_end).all()
+                    raw[name] = p2p_from_fmap(getattr(maps, field), ev[src][0], ev[tgt][0], mask_a=ev[src][1])
+                refined, refined_ok = {}, {}
+                if refine:
+                    shapes = {"a": {"evecs": evecs_a, "mask": mask_a, "mass": mass_a, "samples": samp_a},
+                              "b": {"evecs": evecs_b, "mask": mask_b, "mass": mass_b, "samples": samp_b}}
+                    refined, C_end = refine_six(maps, shapes, which, rcfg, return_fmaps=True)
+                    refined_ok = {name: jnp.isfinite(C).all() for name, C in C_end.items()}
                 return maps, raw, (refined, refined_ok)
 
             self._pair_jit[key] = jax.jit(fn)
@@ -190,7 +198,7 @@ class Matcher:
         desc_b = self.descriptors(b) if desc_b is None else desc_b
         refine = refine and self.k_refine > self.model.k
         maps, raw, (refined, refined_ok) = self._pair_fn(which, refine)(
-            desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask, a.mass, b.mass
+            desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask, a.mass, b.mass, a.samples, b.samples
         )
         _check_finite(a.name, b.name, maps, refined_ok)
         n_of = {"a": a.n, "b": b.n}

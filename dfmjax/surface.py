@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from dfmjax.mesh import Mesh, face_areas, vertex_areas
 
 __all__ = ["closest_on_surface", "closest_points", "nearest_corner", "surface_samples", "deviation",
-           "surface_deviation"]
+           "surface_deviation", "farthest_point_sample"]
 
 
 def _vertex_face_table(n: int, f: np.ndarray) -> np.ndarray:
@@ -185,3 +185,22 @@ def surface_deviation(a: Mesh, b: Mesh) -> float:
     e.g. a collapsed ear tip, must not dominate it.)
     """
     return deviation(a.vertices, a.faces, b.vertices, b.faces)
+
+
+def farthest_point_sample(points: np.ndarray, n_samples: int, start: int = 0) -> np.ndarray:
+    """Greedy farthest-point sampling: ``(n_samples,) int64`` indices into ``points (n, 3)``.
+
+    Deterministic (starts at vertex ``start``); euclidean distances, ``O(n * n_samples)``
+    work and ``O(n)`` memory. All indices when ``n_samples >= n``.
+    """
+    pts = np.asarray(points, np.float64)
+    n = len(pts)
+    if n_samples >= n:
+        return np.arange(n, dtype=np.int64)
+    idx = np.empty(int(n_samples), np.int64)
+    idx[0] = int(start)
+    d = np.sum((pts - pts[idx[0]]) ** 2, axis=1)
+    for i in range(1, int(n_samples)):  # one vectorised distance update per sample
+        idx[i] = int(np.argmax(d))
+        np.minimum(d, np.sum((pts - pts[idx[i]]) ** 2, axis=1), out=d)
+    return idx

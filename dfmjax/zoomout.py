@@ -84,8 +84,9 @@ def zoomout_flops(n_a: int, n_b: int, k_a0: int, k_b0: int, k_end: int, step: in
     return f
 
 
-@functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum"))
-def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, *, k_end, step, chunk, width_quantum):
+@functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum", "involutive"))
+def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, *, k_end, step, chunk, width_quantum,
+                 involutive=False):
     k_b0, k_a0 = C0.shape
     ka, kb = zoomout_schedule(k_a0, k_b0, k_end, step)
     segs = _segments(ka, kb, k_end, width_quantum)
@@ -141,7 +142,10 @@ def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, *, k_end, step, c
             p2p = point_map(Cc, pa, pb, kb_t, w)
             cols = lax.broadcasted_iota(jnp.int32, (1, w), 1) < ka_n
             pulled = jnp.where(cols, pa[p2p], 0.0)  # (n_b, w)
-            return fit(pulled, w, kb_n), None
+            Cn = fit(pulled, w, kb_n)
+            if involutive:  # a self map a -> a: an orthogonal involution is symmetric
+                Cn = 0.5 * (Cn + Cn.T)
+            return Cn, None
 
         C, _ = lax.scan(body, Cw, xs)
         w_prev = w
@@ -160,6 +164,9 @@ def zoomout(
     mask_b=None,
     chunk: int = DEFAULT_CHUNK,
     width_quantum: Optional[int] = 16,
+    involutive: bool = False,
+    samples_a=None,
+    samples_b=None,
 ):
     """Refine a functional map a -> b with ZoomOut.
 
@@ -176,6 +183,15 @@ def zoomout(
       mask_a, mask_b: optional ``(n,)`` padding masks (1 real, 0 padding).
       chunk: nearest-neighbour queries per chunk (bounds memory to ``chunk * n_a``).
       width_quantum: static width granularity of the scans (None: one scan at k_end).
+      involutive: for a self map (a = b, square ``C_ab``): every refitted map is replaced
+        by its symmetric part ``(C + C^T) / 2``, the nearest map that is an orthogonal
+        involution's (``C^2 = I`` with ``C = C^T``), so the refined self-symmetry stays
+        one (:func:`dfmjax.refine.refine_six`).
+      samples_a, samples_b: optional ``(s_a,)`` / ``(s_b,)`` vertex indices (e.g.
+        :func:`dfmjax.surface.farthest_point_sample`): the iterations run on these
+        vertices only, the maps refitted by least squares on them (the sub-sampled
+        ZoomOut of Melzi et al., ``(n / s)^2`` times fewer nearest-neighbour flops), and
+        only the final point map uses every vertex. ``mass_b`` is then unused.
 
     Returns:
       ``(C_ab (k_end, k_end) float32, p2p_ba (n_b,) int32)``: the refined map
@@ -188,6 +204,19 @@ def zoomout(
         if ev.shape[1] < k_end:
             raise ValueError(f"{name} has {ev.shape[1]} columns, k_end={k_end} needed")
     wq = None if not width_quantum else int(width_quantum)
+    if involutive and (C_ab.shape[0] != C_ab.shape[1] or evecs_a.shape != evecs_b.shape):
+        raise ValueError("involutive=True is for a self map: square C_ab and one shape's eigenvectors")
+    if (samples_a is None) != (samples_b is None):
+        raise ValueError("give both samples_a and samples_b, or neither")
+    if samples_a is not None:
+        sa, sb = jnp.asarray(samples_a, jnp.int32), jnp.asarray(samples_b, jnp.int32)
+        ev_a, ev_b = jnp.asarray(evecs_a, jnp.float32), jnp.asarray(evecs_b, jnp.float32)
+        C_end, _ = _zoomout_jit(C_ab, ev_a[sa], ev_b[sb], None, None, None, k_end=int(k_end), step=int(step),
+                                chunk=int(chunk), width_quantum=wq, involutive=bool(involutive))
+        from dfmjax.pointmaps import p2p_from_fmap
+
+        mask = None if mask_a is None else jnp.asarray(mask_a, jnp.float32)
+        return C_end, p2p_from_fmap(C_end, ev_a[:, :k_end], ev_b[:, :k_end], mask, chunk=int(chunk))
     return _zoomout_jit(
         C_ab,
         jnp.asarray(evecs_a, jnp.float32),
@@ -199,6 +228,7 @@ def zoomout(
         step=int(step),
         chunk=int(chunk),
         width_quantum=wq,
+        involutive=bool(involutive),
     )
 
 

@@ -7,8 +7,26 @@ with a message saying where the data was looked for.
 """
 
 import os
+import shutil
+import tempfile
 
 import pytest
+
+# One JAX compilation cache for the whole test run, shared with the scripts the tests
+# start as subprocesses (the CLI and fault tests run the same programs many times, and
+# each fresh process would otherwise compile them again). It lives in a temporary
+# folder removed at the end of the run, so every run starts cold and no state is kept
+# between runs; a JAX_COMPILATION_CACHE_DIR set by the caller is used as it is.
+_OWN_JAX_CACHE = None
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    _OWN_JAX_CACHE = tempfile.mkdtemp(prefix="dfmjax-test-xla-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _OWN_JAX_CACHE
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _OWN_JAX_CACHE:
+        shutil.rmtree(_OWN_JAX_CACHE, ignore_errors=True)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA_ROOT = os.path.abspath(os.environ.get("DFMJAX_DATA", os.path.join(REPO, "..", "shared", "data")))
@@ -47,8 +65,16 @@ def _isolated_cache(tmp_path_factory):
     from dfmjax import cache
 
     if not os.environ.get("DFMJAX_CACHE"):
-        cache.set_cache_dir(str(tmp_path_factory.mktemp("dfmjax-cache")))
-    yield
+        path = str(tmp_path_factory.mktemp("dfmjax-cache"))
+        cache.set_cache_dir(path)
+        # the scripts the tests start as subprocesses use the same folder (not ~/.cache)
+        os.environ["DFMJAX_CACHE"] = path
+        try:
+            yield
+        finally:
+            os.environ.pop("DFMJAX_CACHE", None)
+    else:
+        yield
 
 
 @pytest.fixture

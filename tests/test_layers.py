@@ -15,7 +15,7 @@ LAYERS = {
     "base": ["errors", "cache", "parallel", "cli", "codekey"],
     "geometry": ["mesh", "spectral", "geodesic", "orientation", "surface", "remesh", "descriptors"],
     "data": ["datasets", "synthetic", "perturb", "perturb_dataset", "stress_sets", "batching", "metrics"],
-    "differentiable": ["features", "fmaps", "losses", "unsupervised", "pointmaps", "zoomout"],
+    "differentiable": ["features", "fmaps", "losses", "unsupervised", "pointmaps", "zoomout", "refine"],
     "assembly": ["model", "train_config", "train", "checkpoint", "distributed", "adapt", "inference",
                  "records", "evaluation", "preflight", "viz", "baselines", "comparison", "robustness", "reporting",
                  "pretrained", "cli_match", "generalisation"],

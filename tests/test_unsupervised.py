@@ -202,10 +202,11 @@ def test_adapt_script_writes_a_loadable_checkpoint_without_ground_truth(unlabell
     a, b = unlabelled.split("test")[:2]
     pairs.write_text(f"{a} {b}\n")
     p = _run(["experiments/adapt.py", "--checkpoint", wd, "--data_root", unlabelled.root, "--pairs", str(pairs),
-              "--out", out, "--steps", "2", "--noprogress"])
+              "--out", out, "--steps", "3", "--lr", "1e-3", "--noprogress"])  # the settings of the test above:
+    # the same compiled step, so the run's shared XLA cache serves it
     assert p.returncode == 0, p.stderr[-2000:]
     info = json.load(open(os.path.join(out, "adapt.json")))
-    assert info["used_ground_truth"] is False and info["shapes"] == sorted([a, b]) and len(info["losses"]) == 2
+    assert info["used_ground_truth"] is False and info["shapes"] == sorted([a, b]) and len(info["losses"]) == 3
     Matcher.from_checkpoint(out, k_refine=0)  # loads like any checkpoint
     # bad flags: one line, exit 2, nothing written
     bad = str(tmp_path / "bad")

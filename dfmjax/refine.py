@@ -1,0 +1,136 @@
+"""Refining the six maps of a pair: ZoomOut per map, or with the maps' symmetry structure.
+
+The dual Siamese network gives, for shapes a (= M) and b (= N), six functional maps
+(:class:`dfmjax.fmaps.SixMaps`). :func:`refine_six` turns them into refined point maps
+(names of :data:`dfmjax.inference.POINT_MAPS`; ``p2p_xy`` has one entry per vertex of x,
+an index into y) under a :class:`RefineConfig`:
+
+* ``RefineConfig()`` is the paper's protocol: each map refined on its own by ZoomOut
+  30 -> 100, step 1, mass-weighted refits (what every reported table uses);
+* ``involutive_self``: the self maps stay orthogonal involutions during ZoomOut
+  (:func:`dfmjax.zoomout.zoomout` with ``involutive=True``);
+* ``symmetric``: the symmetric maps derived from the refined direct and self maps
+  instead of refined on their own: ``"direct_then_self"`` sends vertex x of a to
+  ``self_b[direct_ab[x]]`` (its image's mirror), ``"self_then_direct"`` to
+  ``direct_ab[self_a[x]]`` (its mirror's image); both equal the symmetric map when the
+  three maps are consistent (``symmetric_ab = direct_ab o self_a = self_b o direct_ab``);
+* ``n_samples``: ZoomOut's iterations on that many farthest-point samples of each shape
+  (the last point map on every vertex), for speed.
+
+Which of these helps is measured on the validation split by
+``experiments/refine_ablation.py`` (``benchmarks/results/refine_ablation.{json,md}``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Dict, Mapping, Optional, Sequence
+
+import jax.numpy as jnp
+
+from dfmjax.fmaps import SixMaps
+from dfmjax.zoomout import zoomout
+
+__all__ = ["RefineConfig", "SYMMETRIC_MODES", "P2P_SPEC", "refine_six"]
+
+SYMMETRIC_MODES = ("zoomout", "direct_then_self", "self_then_direct")
+
+# point map -> (functional map field, shape of C's source, shape of C's target);
+# p2p_xy (one entry per vertex of x) comes from C_yx (docs/method.md §2)
+P2P_SPEC = {
+    "direct_ab": ("direct_nm", "b", "a"),
+    "direct_ba": ("direct_mn", "a", "b"),
+    "symmetric_ab": ("symmetric_nm", "b", "a"),
+    "symmetric_ba": ("symmetric_mn", "a", "b"),
+    "self_a": ("self_m", "a", "a"),
+    "self_b": ("self_n", "b", "b"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class RefineConfig:
+    """How :func:`refine_six` refines the maps (defaults: the paper's ZoomOut).
+
+    Attributes:
+      k_end: ZoomOut's final basis size.
+      step: eigenfunctions added per iteration.
+      involutive_self: keep the self maps involutions (symmetric ``C``) while refining.
+      symmetric: ``"zoomout"`` (refine the symmetric maps on their own) or how to compose
+        them from the refined direct and self maps (see the module docstring).
+      n_samples: iterate on this many farthest-point samples per shape (0: every vertex).
+    """
+
+    k_end: int = 100
+    step: int = 1
+    involutive_self: bool = False
+    symmetric: str = "zoomout"
+    n_samples: int = 0
+
+    def __post_init__(self):
+        if self.symmetric not in SYMMETRIC_MODES:
+            raise ValueError(f"symmetric must be one of {SYMMETRIC_MODES}, got {self.symmetric!r}")
+        if self.k_end < 1 or self.step < 1 or self.n_samples < 0:
+            raise ValueError(f"k_end and step must be >= 1 and n_samples >= 0, got {self}")
+
+
+def _needs(which: Sequence[str], cfg: RefineConfig):
+    """The point maps to refine by ZoomOut for ``which`` (compositions need their parts)."""
+    need = []
+    for name in which:
+        if name.startswith("symmetric") and cfg.symmetric != "zoomout":
+            x, y = name[-2], name[-1]
+            need += [f"direct_{x}{y}", f"self_{y}" if cfg.symmetric == "direct_then_self" else f"self_{x}"]
+        else:
+            need.append(name)
+    return list(dict.fromkeys(need))
+
+
+def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], which: Sequence[str],
+               cfg: RefineConfig = RefineConfig(), chunk: Optional[int] = None, return_fmaps: bool = False,
+               memo: Optional[dict] = None):
+    """Refined point maps of a pair.
+
+    Args:
+      maps: the pair's six functional maps, M = a and N = b (each ``(k, k)``).
+      shapes: ``{"a": {...}, "b": {...}}``, each with ``evecs (n_pad, K)`` (``K >= k_end``),
+        ``mask (n_pad,)`` (1 real vertex, 0 padding), ``mass (n_pad,)`` vertex areas and,
+        when ``cfg.n_samples``, ``samples (s,) int32`` vertex indices.
+      which: point-map names (keys of :data:`P2P_SPEC`).
+      cfg: the refinement.
+      memo: optional dict reused across calls on the SAME maps and shapes (e.g. several
+        configs compared on one pair): a ZoomOut already run with the same settings is
+        taken from it instead of being run again.
+
+    Returns:
+      ``{name: p2p (n_pad of its source shape,) int32}``; entries on padding are arbitrary.
+      With ``return_fmaps``, also ``{name: C (k_end, k_end)}``, the refined functional map
+      of every point map ZoomOut produced (compositions included through their parts).
+    """
+    kw = {} if chunk is None else {"chunk": int(chunk)}
+    out, fmaps = {}, {}
+    for name in _needs(which, cfg):
+        field, src, tgt = P2P_SPEC[name]
+        s, t = shapes[src], shapes[tgt]
+        if cfg.n_samples:
+            kw_s = {"samples_a": s["samples"], "samples_b": t["samples"], "mask_a": s["mask"]}
+        else:
+            kw_s = {"mass_b": t["mass"], "mask_a": s["mask"], "mask_b": t["mask"]}
+        involutive = cfg.involutive_self and name.startswith("self")
+        key = (name, cfg.k_end, cfg.step, involutive, cfg.n_samples)
+        if memo is not None and key in memo:
+            fmaps[name], out[name] = memo[key]
+            continue
+        fmaps[name], out[name] = zoomout(getattr(maps, field), s["evecs"], t["evecs"], k_end=cfg.k_end, step=cfg.step,
+                                         involutive=involutive, **kw_s, **kw)
+        if memo is not None:
+            memo[key] = (fmaps[name], out[name])
+    for name in which:
+        if name.startswith("symmetric") and cfg.symmetric != "zoomout":
+            x, y = name[-2], name[-1]
+            direct = out[f"direct_{x}{y}"]
+            if cfg.symmetric == "direct_then_self":
+                out[name] = out[f"self_{y}"][direct]  # mirror of the image
+            else:
+                out[name] = direct[out[f"self_{x}"]]  # image of the mirror
+    p2p = {name: out[name] for name in which}
+    return (p2p, fmaps) if return_fmaps else p2p

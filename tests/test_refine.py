@@ -1,0 +1,125 @@
+"""dfmjax.refine and the refinement options of dfmjax.zoomout, on a mirror-symmetric blob
+(its exact reflection is a vertex permutation) and a vertex-permuted copy of it."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from dfmjax import zoomout as zo
+from dfmjax.fmaps import SixMaps
+from dfmjax.mesh import Mesh
+from dfmjax.pointmaps import fmap_from_p2p
+from dfmjax.refine import RefineConfig, refine_six
+from dfmjax.spectral import laplacian_basis
+from dfmjax.surface import farthest_point_sample
+
+K0, K_END = 12, 30
+
+
+@pytest.fixture(scope="module")
+def blob():
+    """A bumpy ellipsoid symmetric under x -> -x (642 vertices), its mirror map, a permuted copy."""
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=3)
+    v = s.vertices * np.array([1.0, 0.8, 0.6])
+    v = v * (1.0 + 0.15 * np.sin(3 * v[:, [0]] ** 2 + 1.0) * np.cos(2 * v[:, [1]]) + 0.1 * v[:, [2]] ** 2)
+    mirror_pts = v * np.array([-1.0, 1.0, 1.0])
+    d, mir = cKDTree(v).query(mirror_pts)
+    assert d.max() < 1e-9 and np.any(mir != np.arange(len(v)))  # an exact vertex permutation
+    basis = laplacian_basis(Mesh(v, s.faces, "mirror-blob"), K_END, use_cache=False)
+    rng = np.random.default_rng(5)
+    n = len(v)
+    perm = rng.permutation(n)  # vertex y of b is vertex perm[y] of a
+    inv = np.argsort(perm)
+    ev_a, m_a = basis.evecs.astype(np.float32), basis.mass.astype(np.float32)
+    ev_b, m_b = ev_a[perm], m_a[perm]
+    gt = {"direct_ab": inv, "self_a": mir, "self_b": inv[mir[perm]], "symmetric_ab": inv[mir]}
+    return dict(v=v, ev_a=ev_a, ev_b=ev_b, m_a=m_a, m_b=m_b, perm=perm, gt=gt, n=n, rng=rng)
+
+
+def _fmap(p2p_xy, ev_x, ev_y, m_x, k=K0):
+    """The (k, k) functional map y -> x of the point map x -> y (p2p_xy: vertex of y per vertex of x)."""
+    return np.asarray(fmap_from_p2p(jnp.asarray(p2p_xy), ev_y[:, :k], ev_x[:, :k], jnp.asarray(m_x)))
+
+
+def _noisy(C, rng, s=0.12):
+    return C + s * rng.standard_normal(C.shape).astype(np.float32)
+
+
+def _shapes(b):
+    ones = np.ones(b["n"], np.float32)
+    return {"a": {"evecs": b["ev_a"], "mask": ones, "mass": b["m_a"]},
+            "b": {"evecs": b["ev_b"], "mask": ones, "mass": b["m_b"]}}
+
+
+def test_involutive_zoomout_refits_symmetric_maps_and_finds_the_mirror(blob):
+    # on the exactly symmetric blob, ZoomOut converges to the mirror (whose C is symmetric anyway)
+    C0 = _noisy(_fmap(blob["gt"]["self_a"], blob["ev_a"], blob["ev_a"], blob["m_a"]), blob["rng"])
+    _, p2p_inv = zo.zoomout(C0, blob["ev_a"], blob["ev_a"], k_end=K_END, mass_b=blob["m_a"], involutive=True)
+    assert np.mean(np.asarray(p2p_inv) == blob["gt"]["self_a"]) > 0.95
+    # on a slightly asymmetric copy the free refits are not symmetric, the involutive ones are
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=3)
+    v = blob["v"] + 0.02 * np.random.default_rng(8).standard_normal(blob["v"].shape)
+    basis = laplacian_basis(Mesh(v, s.faces, "asym-blob"), K_END, use_cache=False)
+    ev, m = basis.evecs.astype(np.float32), basis.mass.astype(np.float32)
+    C0 = _noisy(_fmap(blob["gt"]["self_a"], ev, ev, m), blob["rng"])
+    C_inv, p_inv = zo.zoomout(C0, ev, ev, k_end=K_END, mass_b=m, involutive=True)
+    C_free, p_free = zo.zoomout(C0, ev, ev, k_end=K_END, mass_b=m)
+    C_inv, C_free = np.asarray(C_inv), np.asarray(C_free)
+    np.testing.assert_allclose(C_inv, C_inv.T, atol=1e-6)
+    assert np.abs(C_free - C_free.T).max() > 1e-3
+    assert np.mean(np.asarray(p_inv) == blob["gt"]["self_a"]) > 0.8
+    with pytest.raises(ValueError, match="self map"):
+        zo.zoomout(C0[:, :-1], ev, ev, k_end=K_END, involutive=True)
+
+
+def test_sampled_zoomout_recovers_the_map_from_part_of_the_vertices(blob):
+    gt = blob["gt"]["direct_ab"]  # vertex of b per vertex of a: from C_ba
+    C0 = _noisy(_fmap(gt, blob["ev_a"], blob["ev_b"], blob["m_a"]), blob["rng"])
+    sb = farthest_point_sample(blob["v"][blob["perm"]], 400)
+    sa = farthest_point_sample(blob["v"], 400)
+    assert len(set(sa.tolist())) == 400
+    _, p2p = zo.zoomout(C0, blob["ev_b"], blob["ev_a"], k_end=K_END, samples_a=sb, samples_b=sa)
+    p2p = np.asarray(p2p)
+    assert p2p.shape == (blob["n"],) and np.mean(p2p == gt) > 0.9
+    with pytest.raises(ValueError, match="both"):
+        zo.zoomout(C0, blob["ev_b"], blob["ev_a"], k_end=K_END, samples_a=sb)
+
+
+def test_symmetric_maps_composed_from_the_refined_direct_and_self_maps(blob):
+    gt, rng = blob["gt"], blob["rng"]
+    ev_a, ev_b, m_a, m_b = blob["ev_a"], blob["ev_b"], blob["m_a"], blob["m_b"]
+    direct_nm = _noisy(_fmap(gt["direct_ab"], ev_a, ev_b, m_a), rng)
+    self_m = _noisy(_fmap(gt["self_a"], ev_a, ev_a, m_a), rng)
+    self_n = _noisy(_fmap(gt["self_b"], ev_b, ev_b, m_b), rng)
+    garbage = rng.standard_normal((K0, K0)).astype(np.float32)  # a useless symmetric estimate
+    maps = SixMaps(direct_nm.T, direct_nm, garbage, garbage, self_m, self_n)
+    which = ["symmetric_ab", "direct_ab", "self_a"]
+    acc = {}
+    for mode in ("zoomout", "direct_then_self", "self_then_direct"):
+        out = refine_six(maps, _shapes(blob), which, RefineConfig(k_end=K_END, symmetric=mode))
+        acc[mode] = {w: float(np.mean(np.asarray(out[w]) == gt[w])) for w in which}
+        assert acc[mode]["direct_ab"] > 0.95 and acc[mode]["self_a"] > 0.95
+    assert acc["zoomout"]["symmetric_ab"] < 0.5  # refined from garbage: not the map
+    assert acc["direct_then_self"]["symmetric_ab"] > 0.9 and acc["self_then_direct"]["symmetric_ab"] > 0.9
+
+
+def test_refine_config_refuses_bad_settings():
+    with pytest.raises(ValueError, match="symmetric must be one of"):
+        RefineConfig(symmetric="both")
+    with pytest.raises(ValueError):
+        RefineConfig(n_samples=-1)
+    with pytest.raises(ValueError):
+        RefineConfig(step=0)
+
+
+def test_farthest_point_sample_spreads_points():
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([rng.normal(0, 0.01, (500, 3)), [[5.0, 0, 0], [-5.0, 0, 0]]])
+    idx = farthest_point_sample(pts, 3)
+    assert set(idx.tolist()[1:]) == {500, 501} or 500 in idx and 501 in idx
+    np.testing.assert_array_equal(farthest_point_sample(pts, 10_000), np.arange(len(pts)))
