@@ -15,7 +15,10 @@ an index into y) under a :class:`RefineConfig`:
   ``direct_ab[self_a[x]]`` (its mirror's image); both equal the symmetric map when the
   three maps are consistent (``symmetric_ab = direct_ab o self_a = self_b o direct_ab``);
 * ``n_samples``: ZoomOut's iterations on that many farthest-point samples of each shape
-  (the last point map on every vertex), for speed.
+  (the last point map on every vertex), for speed;
+* ``bijective``: each map refined together with its inverse
+  (:func:`dfmjax.zoomout.zoomout_bijective`: direct_ab with direct_ba, symmetric_ab with
+  symmetric_ba, a self map with itself), every point map chosen with both in view.
 
 Which of these helps is measured on the validation split by
 ``experiments/refine_ablation.py`` (``benchmarks/results/refine_ablation.{json,md}``).
@@ -29,7 +32,7 @@ from typing import Dict, Mapping, Optional, Sequence
 import jax.numpy as jnp
 
 from dfmjax.fmaps import SixMaps
-from dfmjax.zoomout import zoomout
+from dfmjax.zoomout import zoomout, zoomout_bijective
 
 __all__ = ["RefineConfig", "SYMMETRIC_MODES", "P2P_SPEC", "refine_six"]
 
@@ -58,6 +61,7 @@ class RefineConfig:
       symmetric: ``"zoomout"`` (refine the symmetric maps on their own) or how to compose
         them from the refined direct and self maps (see the module docstring).
       n_samples: iterate on this many farthest-point samples per shape (0: every vertex).
+      bijective: refine each map with its inverse (not with ``n_samples``).
     """
 
     k_end: int = 100
@@ -65,12 +69,15 @@ class RefineConfig:
     involutive_self: bool = False
     symmetric: str = "zoomout"
     n_samples: int = 0
+    bijective: bool = False
 
     def __post_init__(self):
         if self.symmetric not in SYMMETRIC_MODES:
             raise ValueError(f"symmetric must be one of {SYMMETRIC_MODES}, got {self.symmetric!r}")
         if self.k_end < 1 or self.step < 1 or self.n_samples < 0:
             raise ValueError(f"k_end and step must be >= 1 and n_samples >= 0, got {self}")
+        if self.bijective and (self.n_samples or self.involutive_self):
+            raise ValueError("bijective refinement runs on every vertex, without involutive_self")
 
 
 def _needs(which: Sequence[str], cfg: RefineConfig):
@@ -116,9 +123,30 @@ def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], w
         else:
             kw_s = {"mass_b": t["mass"], "mask_a": s["mask"], "mask_b": t["mask"]}
         involutive = cfg.involutive_self and name.startswith("self")
-        key = (name, cfg.k_end, cfg.step, involutive, cfg.n_samples)
+        key = (name, cfg.k_end, cfg.step, involutive, cfg.n_samples, cfg.bijective)
         if memo is not None and key in memo:
             fmaps[name], out[name] = memo[key]
+            continue
+        if cfg.bijective:
+            kind = name.split("_")[0]
+            if kind == "self":  # a self map and its inverse are the same map
+                C = getattr(maps, field)
+                C_ab, C_ba, p2p, _ = zoomout_bijective(C, C, s["evecs"], s["evecs"], s["mass"], s["mass"],
+                                                       k_end=cfg.k_end, step=cfg.step, mask_a=s["mask"],
+                                                       mask_b=s["mask"], **kw)
+                fmaps[name], out[name] = C_ab, p2p
+            else:  # p2p_ab and p2p_ba of this kind at once, from C_mn (a -> b) and C_nm (b -> a)
+                a_, b_ = shapes["a"], shapes["b"]
+                C_ab, C_ba, p2p_ba, p2p_ab = zoomout_bijective(
+                    getattr(maps, f"{kind}_mn"), getattr(maps, f"{kind}_nm"), a_["evecs"], b_["evecs"], a_["mass"],
+                    b_["mass"], k_end=cfg.k_end, step=cfg.step, mask_a=a_["mask"], mask_b=b_["mask"], **kw)
+                got = {f"{kind}_ab": (C_ba, p2p_ab), f"{kind}_ba": (C_ab, p2p_ba)}
+                for nm, v in got.items():
+                    if memo is not None:
+                        memo[(nm,) + key[1:]] = v
+                fmaps[name], out[name] = got[name]
+            if memo is not None:
+                memo[key] = (fmaps[name], out[name])
             continue
         fmaps[name], out[name] = zoomout(getattr(maps, field), s["evecs"], t["evecs"], k_end=cfg.k_end, step=cfg.step,
                                          involutive=involutive, **kw_s, **kw)

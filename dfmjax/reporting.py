@@ -199,7 +199,8 @@ def target_summary(row: Mapping, met: Mapping, targets: Mapping = TARGETS) -> st
 
 def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Optional[Sequence[Mapping]],
                     baseline_pairs: Sequence, pyfm_pairs: Sequence,
-                    subsets: Optional[Mapping[str, Sequence]] = None) -> Dict:
+                    subsets: Optional[Mapping[str, Sequence]] = None,
+                    extra_learned: Sequence[Tuple[str, str, Mapping]] = ()) -> Dict:
     """Every number of the reproduce table, from records.
 
     Args:
@@ -210,6 +211,9 @@ def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Opti
       baseline_pairs, pyfm_pairs: the pairs the axiomatic rows and the pyFM row ran on.
       subsets: ``{"on_baseline_subset": pairs, "on_pyfm_subset": pairs}``: the same-pairs
         tables to compute (each row restricted to those pairs and their source shapes).
+      extra_learned: further learned models, ``(row name, label, result)`` each (e.g. the
+        shipped WKS model and the unsupervised one, :data:`EXTRA_LEARNED`), rows after the
+        committed checkpoint's, each with its own ``target_met_by_row`` entry.
 
     Returns:
       ``{"rows", "records", "target_met", <subset keys>}``: ``rows[name]`` the columns (None
@@ -220,6 +224,10 @@ def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Opti
         row, src = learned_row(learned)
         row.update(source="measured")
         rows[LEARNED], records[LEARNED] = row, src
+    for name, label, res in extra_learned:
+        row, src = learned_row([(label, res)])
+        row.update(source="measured")
+        rows[name], records[name] = row, src
     b_rows = baseline_rows(baseline_items or [], baseline_pairs, pyfm_pairs)
     for name, row in b_rows.items():
         rows[name] = row
@@ -228,7 +236,9 @@ def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Opti
     for name, p in PAPER_ROWS.items():
         rows[name] = {**{c: p.get(c) for c in COLUMNS}, "source": "paper", "n_pairs": 380, "note": p["note"]}
     out = {"rows": rows, "records": records,
-           "target_met": target_met(rows[LEARNED]) if LEARNED in rows else {}}
+           "target_met": target_met(rows[LEARNED]) if LEARNED in rows else {},
+           "target_met_by_row": {n: target_met(rows[n]) for n in [LEARNED] + [e[0] for e in extra_learned]
+                                 if n in rows}}
     for key, plist in (subsets or {}).items():
         plist = [tuple(p) for p in plist]
         sub = {}
@@ -303,10 +313,12 @@ def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reprod
             cells = []
             for c in COLUMNS:
                 cell = _cell(row.get(c), old.get(c))
-                if name == LEARNED and row.get(c) is not None:
+                learned = name in table.get("target_met_by_row", {LEARNED: None})
+                if learned and row.get(c) is not None:
                     cell = f"**{cell}** (paper {_fmt(TARGETS[c])})"
                 cells.append(cell)
-            target = target_summary(row, table["target_met"]) if name == LEARNED else "–"
+            by_row = table.get("target_met_by_row", {LEARNED: table["target_met"]})
+            target = target_summary(row, by_row[name]) if name in by_row else "–"
             pairs = row.get("n_pairs") or old.get("n_pairs") or "–"
         lines.append(f"| {name} | {row['source']} | {pairs} | {rec} | " + " | ".join(cells) + f" | {target} |")
     missing = [(name, c) for name, row in rows.items() if row["source"] == "measured"
@@ -410,6 +422,13 @@ def demo_markdown(demo: Mapping) -> str:
 #: evaluation (raw and ZoomOut) first, the raw-only one after it.
 LEARNED_RECORD_FILES = ("faust_xyz_test380.json", "faust_cpu_test380_raw.json")
 
+#: Further learned rows of the reproduce table: (row name, evaluation record file), each
+#: shown when its file is committed.
+EXTRA_LEARNED = (
+    ("Ours, WKS input (dfmjax default model; trained on 000-069)", "faust_wks_test380.json"),
+    ("Ours, no labels (unsupervised, mirror branch; trained on 000-069)", "faust_unsup_mirror_test380.json"),
+)
+
 
 def _load(path: str):
     with open(path) as f:
@@ -442,8 +461,11 @@ def render_committed(results_dir: str) -> Dict[str, str]:
         p_pairs = pairs.get("pyfm_subset", [])
         subsets = {k: (b_pairs if k == "on_baseline_subset" else p_pairs)
                    for k in ("on_baseline_subset", "on_pyfm_subset") if summary.get(k)}
-        table = reproduce_table(learned, rec.get("baselines"), b_pairs, p_pairs, subsets)
+        extra = [(name, f, _load(os.path.join(results_dir, f))) for name, f in EXTRA_LEARNED
+                 if os.path.isfile(os.path.join(results_dir, f))]
+        table = reproduce_table(learned, rec.get("baselines"), b_pairs, p_pairs, subsets, extra_learned=extra)
         names = {f: f"`{f}`" + (" (raw maps only)" if "zoomout" not in dict(learned)[f] else "") for f in files}
+        names.update({f: f"`{f}`" for _, f, _ in extra})
         names["records"] = "`reproduce_faust.json` (`records`)"
         out["reproduce_faust.md"] = reproduce_markdown(summary, table, "reproduce_faust", names)
     path = os.path.join(results_dir, "robustness.json")

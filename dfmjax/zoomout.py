@@ -41,6 +41,7 @@ __all__ = [
     "zoomout_from_p2p",
     "refine_map",
     "zoomout_flops",
+    "zoomout_bijective",
 ]
 
 
@@ -283,3 +284,83 @@ def refine_map(C_ab, basis_a, basis_b, k_end: int = 100, step: int = 1, directio
         **kw,
     )
     return np.asarray(C_out), np.asarray(p2p)
+
+
+@functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum"))
+def _bijective_jit(C_ab0, C_ba0, evecs_a, evecs_b, mass_a, mass_b, mask_a, mask_b, *, k_end, step, chunk,
+                   width_quantum):
+    k0 = C_ab0.shape[0]
+    ks, _ = zoomout_schedule(k0, k0, k_end, step)
+    segs = _segments(ks, ks, k_end, width_quantum)
+    f32 = jnp.float32
+    phi_a = jnp.where(mask_a[:, None] > 0, evecs_a[:, :k_end], 0.0).astype(f32)
+    phi_b = jnp.where(mask_b[:, None] > 0, evecs_b[:, :k_end], 0.0).astype(f32)
+    wa = jnp.where(mask_a > 0, mass_a, 0.0).astype(f32)
+    wb = jnp.where(mask_b > 0, mass_b, 0.0).astype(f32)
+
+    def maps(C_ab, C_ba, pa, pb, k, w):
+        """Both point maps from one joint embedding: x on a is [Phi_a C_ab^T, Phi_a], y on b is
+        [Phi_b, Phi_b C_ba^T]; p2p_ba[y] and p2p_ab[x] minimise the same distance."""
+        cols = lax.broadcasted_iota(jnp.int32, (1, w), 1) < k
+        emb_a = jnp.concatenate([pa @ C_ab.T, jnp.where(cols, pa, 0.0)], axis=1)
+        emb_b = jnp.concatenate([jnp.where(cols, pb, 0.0), pb @ C_ba.T], axis=1)
+        return nn_core(emb_a, emb_b, mask_a, chunk), nn_core(emb_b, emb_a, mask_b, chunk)
+
+    def fit(pulled, proj, k, w):
+        rows = lax.broadcasted_iota(jnp.int32, (w, 1), 0) < k
+        cols = lax.broadcasted_iota(jnp.int32, (1, w), 1) < k
+        return jnp.where(rows & cols, proj.T @ pulled, 0.0)
+
+    C_ab = jnp.zeros((k_end, k_end), f32).at[:k0, :k0].set(C_ab0.astype(f32))
+    C_ba = jnp.zeros((k_end, k_end), f32).at[:k0, :k0].set(C_ba0.astype(f32))
+    w_prev = k_end
+    for w, ts in segs:
+        pa, pb = phi_a[:, :w], phi_b[:, :w]
+
+        def take(C):
+            return C[:w, :w] if w <= w_prev else jnp.pad(C, ((0, w - w_prev), (0, w - w_prev)))
+
+        def body(carry, x, pa=pa, pb=pb, w=w):
+            k_t, k_n = x
+            Cab, Cba = carry
+            p2p_ba, p2p_ab = maps(Cab, Cba, pa, pb, k_t, w)
+            Cab = fit(pa[p2p_ba], pb * wb[:, None], k_n, w)  # Phi_b^T M_b Phi_a[p2p_ba]
+            Cba = fit(pb[p2p_ab], pa * wa[:, None], k_n, w)
+            return (Cab, Cba), None
+
+        xs = (jnp.asarray([ks[t] for t in ts], jnp.int32), jnp.asarray([ks[t + 1] for t in ts], jnp.int32))
+        (C_ab, C_ba), _ = lax.scan(body, (take(C_ab), take(C_ba)), xs)
+        w_prev = w
+    p2p_ba, p2p_ab = maps(C_ab, C_ba, phi_a, phi_b, k_end, k_end)
+    return C_ab, C_ba, p2p_ba, p2p_ab
+
+
+def zoomout_bijective(C_ab, C_ba, evecs_a, evecs_b, mass_a, mass_b, k_end: int = 100, step: int = 1,
+                      mask_a=None, mask_b=None, chunk: int = DEFAULT_CHUNK, width_quantum: Optional[int] = 16):
+    """ZoomOut of a map and its inverse together, each point map chosen with both in view.
+
+    The point-map step minimises, for a vertex ``x`` of a and ``y`` of b,
+    ``|(Phi_a C_ab^T)[x] - Phi_b[y]|^2 + |Phi_a[x] - (Phi_b C_ba^T)[y]|^2`` (the
+    bijectivity term of Ren et al. 2021's discrete optimisation), ``p2p_ba`` over x and
+    ``p2p_ab`` over y; each map is then refitted from its point map with one more
+    eigenfunction, mass-weighted, as in :func:`zoomout`. Twice the nearest-neighbour work
+    of two independent ZoomOuts. For a self map pass ``C_ab = C_ba`` and one shape twice.
+
+    Args:
+      C_ab, C_ba: ``(k0, k0)`` initial maps a -> b and b -> a.
+      evecs_a, evecs_b: ``(n, K)`` eigenvectors, ``K >= k_end``; mass_a, mass_b: ``(n,)`` areas.
+      mask_a, mask_b: optional padding masks (1 real, 0 padding).
+
+    Returns:
+      ``(C_ab, C_ba, p2p_ba (n_b,) into a, p2p_ab (n_a,) into b)``, maps ``(k_end, k_end)``.
+    """
+    C_ab, C_ba = jnp.asarray(C_ab, jnp.float32), jnp.asarray(C_ba, jnp.float32)
+    if C_ab.shape != C_ba.shape or C_ab.shape[0] != C_ab.shape[1]:
+        raise ValueError(f"C_ab and C_ba must be square and of one size, got {C_ab.shape} and {C_ba.shape}")
+    ones = lambda e: jnp.ones(e.shape[0], jnp.float32)  # noqa: E731
+    return _bijective_jit(C_ab, C_ba, jnp.asarray(evecs_a, jnp.float32), jnp.asarray(evecs_b, jnp.float32),
+                          jnp.asarray(mass_a, jnp.float32), jnp.asarray(mass_b, jnp.float32),
+                          ones(evecs_a) if mask_a is None else jnp.asarray(mask_a, jnp.float32),
+                          ones(evecs_b) if mask_b is None else jnp.asarray(mask_b, jnp.float32),
+                          k_end=int(k_end), step=int(step), chunk=int(chunk),
+                          width_quantum=None if not width_quantum else int(width_quantum))

@@ -17,6 +17,7 @@ differences are paired. The variants are :class:`dfmjax.refine.RefineConfig` s:
   sym_self_then_direct  symmetric_ab = direct_ab o self_a
   sub2000 / sub1000     iterations on 2000 / 1000 farthest-point samples (speed)
   k150                  ZoomOut to 150 eigenfunctions
+  bijective             each map refined with its inverse (zoomout_bijective)
 
 The default ``--variants`` are the first five; the variants share every ZoomOut they
 have in common (``refine_six(memo=...)``), and "seconds" is the time of the ZoomOuts a
@@ -61,6 +62,7 @@ def variants():
         "sub2000": RefineConfig(n_samples=2000),
         "sub1000": RefineConfig(n_samples=1000),
         "k150": RefineConfig(k_end=150),
+        "bijective": RefineConfig(bijective=True),
     }
 
 
@@ -89,6 +91,7 @@ def render(records, meta, out):
             else:
                 r[kind] = float(np.mean([rec[v][kind] for rec in records]))
         r["seconds_per_pair"] = float(np.mean([rec[v]["seconds"] for rec in records]))
+        r["config"] = records[0][v]["config"]
         rows[v] = r
     base = rows.get("zoomout")
     js = dict(meta, rows=rows, raw={k: float(np.mean([rec["raw"][k] for rec in records])) for k, _ in KINDS})
@@ -175,8 +178,9 @@ def main(argv):
             pairs.append((names[i], names[j]))
     k_max = max(all_v[v].k_end for v in chosen)
     matcher = Matcher.from_checkpoint(FLAGS.checkpoint, k_refine=k_max)
-    digest = settings_digest(matcher.params, model=matcher.model.to_json(), rows=FLAGS.n_landmarks,
-                             configs=meta["configs"], v=1)
+    # a record holds the raw maps' errors and one entry per variant (with its config): a rerun
+    # with more variants computes only the new ones
+    digest = settings_digest(matcher.params, model=matcher.model.to_json(), rows=FLAGS.n_landmarks, v=2)
     os.makedirs(rec_dir, exist_ok=True)
     rows = landmark_subset(len(ds.landmarks(names[0])), FLAGS.n_landmarks, seed=0) if FLAGS.n_landmarks else None
     prepared, desc, geo, arrays = {}, {}, {}, {}
@@ -195,18 +199,22 @@ def main(argv):
     bar = tqdm(pairs, desc="pairs", disable=not FLAGS.progress, file=sys.stderr)
     for a, b in bar:
         path = os.path.join(rec_dir, f"{a}__{b}.json")
-        if os.path.exists(path) and json.load(open(path)).get("digest") == digest:
+        old = json.load(open(path)) if os.path.exists(path) else {}
+        if old.get("digest") != digest:
+            old = {}
+        todo = [v for v in chosen if old.get(v, {}).get("config") != all_v[v].__dict__]
+        if not todo:
             continue
         pa, pb = shape(a), shape(b)
         r = matcher.match_prepared(pa, pb, which=tuple(w for _, w in KINDS), refine=False,
                                    desc_a=desc[a], desc_b=desc[b])
-        rec = {"source": a, "target": b, "digest": digest}
+        rec = dict(old, source=a, target=b, digest=digest)
         gts = {kind: ds.ground_truth(a, a if kind == "self_symmetry" else b, kind, rows=rows) for kind, _ in KINDS}
         geo_t = {"direct": geo[b], "symmetric": geo[b], "self_symmetry": geo[a]}
         n_of = {"direct_ab": pa.n, "symmetric_ab": pa.n, "self_a": pa.n}
         memo = {}
         rec["raw"] = {kind: float(100 * landmark_errors(r.raw[w], gts[kind], geo_t[kind]).mean()) for kind, w in KINDS}
-        for v in chosen:
+        for v in todo:
             cfg = all_v[v]
             sh = {}
             for key, n in (("a", a), ("b", b)):
@@ -216,7 +224,7 @@ def main(argv):
             t0 = time.time()
             p2p = refine_six(r.fmaps, sh, [w for _, w in KINDS], cfg, memo=memo)
             p2p = {w: np.asarray(jax.block_until_ready(m))[: n_of[w]] for w, m in p2p.items()}
-            rec[v] = {"seconds": time.time() - t0}
+            rec[v] = {"seconds": time.time() - t0, "config": cfg.__dict__}
             rec[v].update({kind: float(100 * landmark_errors(p2p[w], gts[kind], geo_t[kind]).mean())
                            for kind, w in KINDS})
         atomic_write_text(path, json.dumps(rec, indent=1))

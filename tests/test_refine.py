@@ -123,3 +123,22 @@ def test_farthest_point_sample_spreads_points():
     idx = farthest_point_sample(pts, 3)
     assert set(idx.tolist()[1:]) == {500, 501} or 500 in idx and 501 in idx
     np.testing.assert_array_equal(farthest_point_sample(pts, 10_000), np.arange(len(pts)))
+
+
+def test_bijective_zoomout_refines_a_map_and_its_inverse(blob):
+    gt, rng = blob["gt"], blob["rng"]
+    ev_a, ev_b, m_a, m_b = blob["ev_a"], blob["ev_b"], blob["m_a"], blob["m_b"]
+    C_ba = _noisy(_fmap(gt["direct_ab"], ev_a, ev_b, m_a), rng)  # functions on b -> a, from p2p_ab
+    C_ab = _noisy(_fmap(np.argsort(gt["direct_ab"]), ev_b, ev_a, m_b), rng)
+    Cab, Cba, p2p_ba, p2p_ab = zo.zoomout_bijective(C_ab, C_ba, ev_a, ev_b, m_a, m_b, k_end=K_END)
+    assert np.mean(np.asarray(p2p_ab) == gt["direct_ab"]) > 0.95
+    assert np.mean(np.asarray(p2p_ba) == np.argsort(gt["direct_ab"])) > 0.95
+    maps = SixMaps(C_ab, C_ba, C_ab, C_ba, _noisy(_fmap(gt["self_a"], ev_a, ev_a, m_a), rng),
+                   _noisy(_fmap(gt["self_b"], ev_b, ev_b, m_b), rng))
+    out = refine_six(maps, _shapes(blob), ["direct_ab", "self_a", "self_b"], RefineConfig(k_end=K_END, bijective=True))
+    for w in ("direct_ab", "self_a", "self_b"):
+        assert np.mean(np.asarray(out[w]) == gt[w]) > 0.95, w
+    with pytest.raises(ValueError, match="square"):
+        zo.zoomout_bijective(C_ab[:, :-1], C_ba, ev_a, ev_b, m_a, m_b, k_end=K_END)
+    with pytest.raises(ValueError, match="bijective"):
+        RefineConfig(bijective=True, n_samples=100)

@@ -72,6 +72,17 @@ def test_reproduce_table_numbers_are_record_means():
         checked += 1
     assert checked >= 1
     assert cells["pairs"] == str(len(res[0]["raw"]["per_pair"])) == "380"
+    # the further learned rows (shipped WKS model, unsupervised model): the means of their own records
+    for name, f in rep.EXTRA_LEARNED:
+        if not os.path.isfile(os.path.join(RESULTS, f)):
+            assert not _rows(md, name), name
+            continue
+        res_f = _load(f)
+        cells_f = dict(zip(["source"] + header, _rows(md, name)[0][1:]))
+        for col, (stage, key, kind) in want.items():
+            m = np.mean([p[kind] for p in res_f[stage][key]])
+            assert _num(cells_f[col]) == pytest.approx(m, abs=0.006), (name, col, cells_f[col], m)
+        assert cells_f["pairs"] == str(len(res_f["raw"]["per_pair"]))
     summary = _load("reproduce_faust.json")
     if not (summary.get("records") or {}).get("baselines"):
         for name in (rep.WKS_ZO, rep.AXIOMATIC, rep.PYFM):
@@ -212,6 +223,15 @@ def test_reproduce_table_and_markdown_end_to_end():
     md = rep.reproduce_markdown(summary, table, "x", {"ours.json": "`ours.json`"})
     row = _rows(md, rep.LEARNED)[0]
     assert row[3] == "`ours.json`" and row[5].startswith("**2.00**") and row[-1].startswith("1/4: ")
+    # a further learned row: its own means and its own target summary
+    other = _result({("a", "b"): (0.5, 1.0)}, {"a": 0.5})
+    table = rep.reproduce_table(learned, [], [("a", "b")], [], extra_learned=[("Other model", "o.json", other)])
+    assert table["rows"]["Other model"]["direct_zoomout"] == pytest.approx(0.5)
+    assert table["target_met_by_row"]["Other model"]["direct_zoomout"] is True
+    md = rep.reproduce_markdown(summary, table, "x", {"ours.json": "`ours.json`", "o.json": "`o.json`"})
+    row = _rows(md, "Other model")[0]
+    assert row[3] == "`o.json`" and row[5].startswith("**0.50**") and row[-1].startswith("4/4: ")
+    assert _rows(md, rep.LEARNED)[0][-1].startswith("1/4: ")
 
 
 def test_code_key_covers_every_source_file(tmp_path):
