@@ -28,3 +28,17 @@ def write_result(path: str, res: dict) -> dict:
     atomic_write_text(path, json.dumps(res, indent=2))
     print("wrote", path)
     return res
+
+
+def write_report(results_dir: str, stem: str, doc: dict, lines: list) -> None:
+    """A rendered report: ``<stem>.json`` (``doc``) and ``<stem>.md`` (``lines`` and the line
+    naming ``doc["command"]``), both written atomically, the Markdown echoed."""
+    import json
+    import os
+
+    from dfmjax.cache import atomic_write_text
+
+    lines = list(lines) + ["", f"Rendered by `{doc['command']}`."]
+    atomic_write_text(os.path.join(results_dir, f"{stem}.json"), json.dumps(doc, indent=1))
+    atomic_write_text(os.path.join(results_dir, f"{stem}.md"), "\n".join(lines) + "\n")
+    print("\n".join(lines))

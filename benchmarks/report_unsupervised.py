@@ -23,6 +23,7 @@ import sys
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 RES = os.path.join(REPO, "benchmarks", "results")
 GEN = os.path.join(RES, "generalisation")
@@ -61,12 +62,43 @@ def _history(run):
             "val_curve": val}
 
 
+# the 380-pair evaluations (experiments/evaluate.py, every landmark): unsupervised, and the
+# supervised model with the same input on the same pairs
+FULL_UNSUP = "faust_unsup_mirror_test380.json"
+FULL_SUP = "faust_wks_test380.json"
+
+
+def _full_row(path):
+    """The issue's columns from an evaluate.py result: means of its per-pair / per-shape records."""
+    import numpy as np
+
+    res = json.load(open(path))
+    pp = lambda st, k: float(np.mean([r[k] for r in res[st]["per_pair"]]))  # noqa: E731
+    return {"n_pairs": len(res["raw"]["per_pair"]), "direct_raw": pp("raw", "direct"),
+            "direct_zoomout": pp("zoomout", "direct"), "symmetric_zoomout": pp("zoomout", "symmetric"),
+            "self_symmetry_zoomout": float(np.mean([r["self_symmetry"] for r in res["zoomout"]["per_shape"]])),
+            "wall_time_s": res.get("wall_time_s")}
+
+
 def main():
-    from dfmjax.cache import atomic_write_text
+    from _common import write_report
 
     rows, lines = {}, []
+    full = os.path.join(RES, FULL_UNSUP)
+    if os.path.isfile(full):
+        name, run, config = UNSUP_ROWS["unsup_mirror"]
+        sup = os.path.join(RES, FULL_SUP)
+        rows[name] = dict(_full_row(full), used_ground_truth=False, set="faust_test (all 380 pairs, all landmarks)",
+                          checkpoint=f"benchmarks/runs/{run}", training=_history(run), records=FULL_UNSUP,
+                          supervised_same_pairs=_full_row(sup) if os.path.isfile(sup) else None,
+                          command=f"python experiments/train.py --config experiments/configs/{config} "
+                                  f"--workdir benchmarks/runs/{run}; python experiments/evaluate.py --checkpoint "
+                                  f"benchmarks/runs/{run} --data_root ../shared/data/FAUST_r --pairs test --out "
+                                  f"benchmarks/results/{FULL_UNSUP}")
     for gen_row, (name, run, config) in UNSUP_ROWS.items():
         rec = _rec(gen_row, "faust_test")
+        if name in rows:  # the 380-pair row holds the name; the subset row beside it
+            name += "_subset20"
         if rec:
             sup = _rec("wks", "faust_test")
             rows[name] = dict({k: rec["cell"][k] for k in KEYS}, used_ground_truth=False,
@@ -102,14 +134,18 @@ def main():
     timing = json.load(open(os.path.join(RES, "adapt.json"))) if os.path.isfile(os.path.join(RES, "adapt.json")) else {}
     doc = {"rows": rows, "adapt_200_steps_s": timing.get("adapt_200_steps_s"), "adapt_timing": timing or None,
            "targets": {"faust_unsupervised": TARGETS, "adapt_200_steps_s": 120.0},
-           "not_run": {"faust_380_pairs": "the FAUST_r rows are on the 20-pair cycle subset of the test split, "
-                                          "not on all 380 pairs (about 15 s a pair here with ZoomOut)",
-                       "ablation": "not run yet: one training per dropped term on the validation split"},
+           "not_run": {"ablation": "one training per dropped term on the validation split"},
            "command": "python benchmarks/report_unsupervised.py"}
     f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+    if not os.path.isfile(full):
+        doc["not_run"]["faust_380_pairs"] = ("the FAUST_r rows are on the 20-pair cycle subset of the test split, "
+                                             "not on all 380 pairs (about 15 s a pair here with ZoomOut)")
     lines += ["# Learning without labels (issue 13)", "",
-              "×100, exact geodesics on 500 fixed template rows, FAUST_r: the 20-pair cycle subset of the test "
-              "split (dfmjax.generalisation); nothing below read a correspondence file except the scoring.", "",
+              "×100, exact geodesics. `faust_unsupervised`: all 380 test pairs of FAUST_r scored on every landmark "
+              f"(records: `{FULL_UNSUP}`; the supervised column: the WKS model on the same pairs, `{FULL_SUP}`). "
+              "The other rows: 500 fixed template rows, on the 20-pair cycle subset of the test split "
+              "(dfmjax.generalisation) or the horse15 pairs. Nothing below read a correspondence file except "
+              "the scoring.", "",
               "| row | pairs | direct raw | direct + ZO | symmetric + ZO | self-symmetry + ZO | without adaptation, or supervised on the same pairs (raw · ZO d/s/self) |",
               "|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
@@ -133,11 +169,8 @@ def main():
             pts = ", ".join(f"{v['step']}: {f(v['val'].get('direct'))} / {f(v['val'].get('symmetric'))} / "
                             f"{f(v['val'].get('self_symmetry'))}" for v in t["val_curve"])
             lines.append(f"- {n} ({t['steps']} steps, {t['wall_s'] / 60:.0f} min): {pts}")
-    lines += ["", "Not run yet: " + "; ".join(f"{k} ({v})" for k, v in doc["not_run"].items()), "",
-              f"Rendered by `{doc['command']}`."]
-    atomic_write_text(os.path.join(RES, "unsupervised.json"), json.dumps(doc, indent=1))
-    atomic_write_text(os.path.join(RES, "unsupervised.md"), "\n".join(lines) + "\n")
-    print("\n".join(lines))
+    lines += ["", "Not run yet: " + "; ".join(f"{k} ({v})" for k, v in doc["not_run"].items())]
+    write_report(RES, "unsupervised", doc, lines)
 
 
 if __name__ == "__main__":

@@ -129,6 +129,25 @@ def test_demo_table_numbers_are_record_means():
             assert float(cell) == pytest.approx(m, rel=0.005), (label, kind)
 
 
+def test_refinement_ablation_is_its_records_means():
+    """refine_ablation.{json,md} and the refinement part of ablation_faust.md: every cell is the
+    mean of the committed per-pair records (self-symmetry: over the pairs' source shapes)."""
+    ra = _load("refine_ablation.json")
+    rec_dir = os.path.join(RESULTS, "refine_ablation.json.records")
+    recs = [json.load(open(os.path.join(rec_dir, f))) for f in sorted(os.listdir(rec_dir)) if f.endswith(".json")]
+    assert recs and all(r["source"].startswith("tr_reg_07") and r["target"].startswith("tr_reg_07") for r in recs)
+    md = open(os.path.join(RESULTS, "ablation_faust.md")).read()
+    for v, row in ra["rows"].items():
+        assert row["n_pairs"] == len(recs)
+        for kind in ("direct", "symmetric"):
+            assert row[kind] == pytest.approx(np.mean([r[v][kind] for r in recs]))
+        per_shape = {r["source"]: r[v]["self_symmetry"] for r in recs}
+        assert row["self_symmetry"] == pytest.approx(np.mean(list(per_shape.values())))
+        cells = _rows(md, v)[0]
+        assert [_num(c) for c in cells[1:4]] == pytest.approx([row["direct"], row["symmetric"], row["self_symmetry"]],
+                                                              abs=0.006)
+
+
 def test_readme_tables_marked_as_rendered_are_copies():
     """A README table preceded by ``<!-- rendered from benchmarks/results/X -->`` quotes X's
     lines verbatim, so the README cannot drift from the records."""

@@ -1,0 +1,103 @@
+"""Render ``benchmarks/results/ablation_faust.{json,md}`` (issue 14): every lever measured on
+the validation split, from committed records only.
+
+    python benchmarks/report_ablation_faust.py
+
+Reads, without running anything:
+* the training runs' histories (``benchmarks/runs/<run>/history.jsonl``, ``config.json``):
+  raw maps of 8 fixed validation pairs (tr_reg_070-079, never trained on), 500 template
+  rows, logged every 250 steps, for the training levers (branches, labels);
+* ``benchmarks/results/refine_ablation.json`` (``experiments/refine_ablation.py``) for the
+  refinement levers (ZoomOut per map against the symmetry-aware variants) on 12 validation
+  pairs.
+The test split is not read.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+RES = os.path.join(REPO, "benchmarks", "results")
+RUNS = os.path.join(REPO, "benchmarks", "runs")
+KINDS = ("direct", "symmetric", "self_symmetry")
+
+# run -> what it varies (all: DiffusionNet CPU preset on WKS, k = 30, lambda = 1e-3, fit split 000-069)
+TRAINING_ROWS = {
+    "faust_wks": "supervised, two independent branches (the paper's network)",
+    "faust_wks_mirror": "supervised, mirror-tied second branch",
+    "faust_unsup_mirror": "no labels, mirror-tied second branch",
+    "faust_unsup": "no labels, two independent branches",
+}
+COMMON_STEP = 500
+
+
+def _run(run):
+    wd = os.path.join(RUNS, run)
+    if not os.path.isfile(os.path.join(wd, "history.jsonl")):
+        return None
+    recs = [json.loads(line) for line in open(os.path.join(wd, "history.jsonl"))]
+    cfg = json.load(open(os.path.join(wd, "config.json")))
+    val = {r["step"]: r["val"] for r in recs if "val" in r}
+    if cfg.get("val_split") in (None, "", "test") or not val:
+        return None
+    last = max(val)
+    return {"config": f"experiments/configs/{run}.py", "loss": cfg.get("loss", "supervised"),
+            "branches": cfg["model"].get("branches", "independent"), "val_split": cfg["val_split"],
+            "steps_run": max(r["step"] for r in recs if "loss" in r), "steps_planned": cfg["steps"],
+            "at_common_step": val.get(COMMON_STEP), "last_step": last, "at_last_step": val[last]}
+
+
+def main():
+    from _common import write_report
+
+    f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+    trip = lambda d: "–" if not d else " / ".join(f(d.get(k)) for k in KINDS)  # noqa: E731
+    doc = {"training": {}, "refinement": None,
+           "not_measured": {
+               "steps_10000": "the paper's 10,000 steps: 2,000 steps of one run take 65-80 min on this shared "
+                              "2-core CPU, and faust_wks's validation direct error moved from 3.33 at step 1,000 "
+                              "to 3.28 at 2,000 (its history.jsonl)",
+               "larger_presets": "DiffusionNet 'paper' / KPConv presets: not trained here (CPU time)",
+               "input_xyz_vs_wks": "the xyz model (benchmarks/checkpoints/faust) was trained on 000-079, "
+                                   "which holds the validation shapes: it has no validation figure to compare",
+               "lambda": "the regulariser's scale: not ablated (one training per value)",
+           },
+           "command": "python benchmarks/report_ablation_faust.py"}
+    lines = ["# FAUST_r ablation on the validation split (issue 14)", "",
+             "Validation: tr_reg_070-079 (a person never trained on), training on 000-069; the test split is not "
+             "read. ×100, exact geodesics on 500 fixed template rows.", "",
+             "## Training levers (raw maps, 8 fixed pairs; direct / symmetric / self-symmetry)", "",
+             f"| run | what it varies | at step {COMMON_STEP} | last validation (step) | steps run / planned |",
+             "|---|---|---|---|---|"]
+    for run, what in TRAINING_ROWS.items():
+        r = _run(run)
+        if r is None:
+            continue
+        doc["training"][run] = dict(r, varies=what)
+        lines.append(f"| `{run}` | {what} | {trip(r['at_common_step'])} | {trip(r['at_last_step'])} "
+                     f"({r['last_step']}) | {r['steps_run']} / {r['steps_planned']} |")
+    path = os.path.join(RES, "refine_ablation.json")
+    if os.path.isfile(path):
+        ra = json.load(open(path))
+        doc["refinement"] = {"source": "refine_ablation.json", "checkpoint": ra["checkpoint"], "rows": ra["rows"],
+                             "raw": ra["raw"], "command": ra["command"]}
+        base = ra["rows"].get("zoomout")
+        lines += ["", f"## Refinement levers ({next(iter(ra['rows'].values()))['n_pairs']} pairs, checkpoint "
+                      f"`{ra['checkpoint']}`, raw maps {trip(ra['raw'])})", "",
+                  "| refinement | direct | symmetric | self-symmetry | vs ZoomOut per map |", "|---|---|---|---|---|"]
+        for v, r in ra["rows"].items():
+            rel = "–" if v == "zoomout" or not base else " / ".join(
+                f"{100 * (r[k] / base[k] - 1):+.1f}%" for k in KINDS)
+            lines.append(f"| {v} | {f(r['direct'])} | {f(r['symmetric'])} | {f(r['self_symmetry'])} | {rel} |")
+        lines += ["", f"From `{ra['command']}` (per-pair records: `refine_ablation.json.records/`)."]
+    lines += ["", "Not measured: " + "; ".join(f"{k} ({v})" for k, v in doc["not_measured"].items())]
+    write_report(RES, "ablation_faust", doc, lines)
+
+
+if __name__ == "__main__":
+    main()
