@@ -68,6 +68,28 @@ def test_matcher_pretrained(two_shapes):
         Matcher.pretrained("kangaroo")
 
 
+def test_matcher_fast_refinement_agrees_with_the_protocol(two_shapes):
+    """Matcher(refinement=RefineConfig(n_samples=...)): ZoomOut's iterations on samples land
+    where the full refinement lands, much closer to it than the raw map it starts from."""
+    import dataclasses
+
+    from dfmjax.inference import Matcher
+    from dfmjax.refine import RefineConfig
+
+    a, b = two_shapes
+    full = Matcher.pretrained("faust", k_refine=40)
+    fast = Matcher(full.model, full.params, k_refine=40, refinement=RefineConfig(n_samples=400))
+    assert fast.refinement == dataclasses.replace(RefineConfig(n_samples=400), k_end=40)
+    pa = fast.prepare(a)
+    assert pa.samples.shape == (400,) and pa.samples.max() < a.n_vertices
+    r_full, r_fast = full.match(a, b, which=("direct_ab",)), fast.match(a, b, which=("direct_ab",))
+    X = b.vertices
+    dist = lambda p, q: np.linalg.norm(X[p] - X[q], axis=1).mean()  # noqa: E731
+    moved = dist(r_full.raw["direct_ab"], r_full.refined["direct_ab"])
+    assert moved > 0.005 * np.ptp(X, axis=0).max()  # the refinement does move the map
+    assert dist(r_fast.refined["direct_ab"], r_full.refined["direct_ab"]) < 0.3 * moved
+
+
 def test_write_ply_reads_back_with_colours(tmp_path, two_shapes):
     import trimesh
 
