@@ -33,7 +33,9 @@ r"""Reproduce the paper's Tables 1-3 on FAUST_r, with baselines measured on the 
 (``reproduce_faust.md``, ``robustness.md``, ``demo.md`` in ``--out_dir``) from the
 committed per-pair records (dfmjax.reporting.render_committed), and the README
 tables marked as rendered from them; cells whose records are not committed read
-"no per-pair record". The aggregation and the
+"no per-pair record". With the default ``--out_dir`` it also runs the two report
+renderers beside it (``report_unsupervised.py``: ``unsupervised.md``;
+``report_ablation_faust.py``: ``ablation_faust.md``), which read only committed records. The aggregation and the
 tables live in dfmjax.reporting, the runs and caches in dfmjax.comparison; this
 script only orchestrates them.
 
@@ -187,6 +189,16 @@ def from_committed(out_dir):
         atomic_write_text(os.path.join(out_dir, name), text)
         log(f"re-rendered {os.path.join(out_dir, name)} from the committed records")
     readme = os.path.join(_ROOT, "README.md")
+    if os.path.abspath(out_dir) == os.path.join(_ROOT, "benchmarks", "results"):
+        import subprocess
+
+        for script in ("report_unsupervised.py", "report_ablation_faust.py"):
+            p = subprocess.run([sys.executable, os.path.join(_HERE, script)], capture_output=True, text=True)
+            if p.returncode:
+                from dfmjax.errors import DfmError
+
+                raise DfmError(f"{script} failed: {p.stderr.strip()[-500:]}")
+            log(f"re-rendered by {script}")
     if os.path.abspath(out_dir) == os.path.join(_ROOT, "benchmarks", "results") and os.path.isfile(readme):
         with open(readme) as f:
             old = f.read()
