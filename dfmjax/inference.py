@@ -66,11 +66,6 @@ class MatchResult:
     refined: Dict[str, np.ndarray]
 
 
-def _p2p_spec(name: str):
-    """(C field, evecs of C's source, evecs of C's target): p2p_xy comes from C_yx (docs/method.md)."""
-    return P2P_SPEC[name]
-
-
 def _check_finite(name_a: str, name_b: str, maps, refined_ok) -> None:
     """NaN/inf in a functional map makes every point map garbage: an error naming the pair."""
     from dfmjax.errors import DfmError
@@ -174,7 +169,7 @@ class Matcher:
                 ev = {"a": (evecs_a, mask_a, mass_a), "b": (evecs_b, mask_b, mass_b)}
                 raw = {}
                 for name in which:
-                    field, src, tgt = _p2p_spec(name)
+                    field, src, tgt = P2P_SPEC[name]
                     # p2p from C_src->tgt sends tgt vertices to src vertices.
                     raw[name] = p2p_from_fmap(getattr(maps, field), ev[src][0], ev[tgt][0], mask_a=ev[src][1])
                 refined, refined_ok = {}, {}
@@ -193,7 +188,7 @@ class Matcher:
         """Match two prepared shapes (descriptors may be passed in to reuse them)."""
         which = tuple(which)
         for w in which:
-            _p2p_spec(w)
+            P2P_SPEC[w]
         desc_a = self.descriptors(a) if desc_a is None else desc_a
         desc_b = self.descriptors(b) if desc_b is None else desc_b
         refine = refine and self.k_refine > self.model.k
@@ -204,7 +199,7 @@ class Matcher:
         n_of = {"a": a.n, "b": b.n}
 
         def cut(d):
-            return {name: np.asarray(v)[: n_of[_p2p_spec(name)[2]]].astype(np.int64) for name, v in d.items()}
+            return {name: np.asarray(v)[: n_of[P2P_SPEC[name][2]]].astype(np.int64) for name, v in d.items()}
 
         maps = SixMaps(*(np.asarray(m) for m in maps))
         return MatchResult(maps, cut(raw), cut(refined))

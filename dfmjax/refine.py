@@ -92,6 +92,32 @@ def _needs(which: Sequence[str], cfg: RefineConfig):
     return list(dict.fromkeys(need))
 
 
+def _run_zoomout(name: str, maps: SixMaps, shapes, cfg: RefineConfig, kw) -> Dict[str, tuple]:
+    """The ZoomOut behind point map ``name``: ``{point-map name: (C, p2p)}`` for every map the
+    run produced (a bijective run on two shapes gives the ``_ab`` and ``_ba`` maps at once)."""
+    field, src, tgt = P2P_SPEC[name]
+    s, t = shapes[src], shapes[tgt]
+    if cfg.bijective:
+        kind = name.split("_")[0]
+        if kind == "self":  # a self map and its inverse are the same map
+            C = getattr(maps, field)
+            C_ab, _, p2p, _ = zoomout_bijective(C, C, s["evecs"], s["evecs"], s["mass"], s["mass"], k_end=cfg.k_end,
+                                                step=cfg.step, mask_a=s["mask"], mask_b=s["mask"], **kw)
+            return {name: (C_ab, p2p)}
+        a, b = shapes["a"], shapes["b"]  # from C_mn (a -> b) and C_nm (b -> a)
+        C_ab, C_ba, p2p_ba, p2p_ab = zoomout_bijective(
+            getattr(maps, f"{kind}_mn"), getattr(maps, f"{kind}_nm"), a["evecs"], b["evecs"], a["mass"], b["mass"],
+            k_end=cfg.k_end, step=cfg.step, mask_a=a["mask"], mask_b=b["mask"], **kw)
+        return {f"{kind}_ab": (C_ba, p2p_ab), f"{kind}_ba": (C_ab, p2p_ba)}
+    if cfg.n_samples:
+        kw_s = {"samples_a": s["samples"], "samples_b": t["samples"], "mask_a": s["mask"]}
+    else:
+        kw_s = {"mass_b": t["mass"], "mask_a": s["mask"], "mask_b": t["mask"]}
+    involutive = cfg.involutive_self and name.startswith("self")
+    return {name: zoomout(getattr(maps, field), s["evecs"], t["evecs"], k_end=cfg.k_end, step=cfg.step,
+                          involutive=involutive, **kw_s, **kw)}
+
+
 def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], which: Sequence[str],
                cfg: RefineConfig = RefineConfig(), chunk: Optional[int] = None, return_fmaps: bool = False,
                memo: Optional[dict] = None):
@@ -114,44 +140,19 @@ def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], w
       of every point map ZoomOut produced (compositions included through their parts).
     """
     kw = {} if chunk is None else {"chunk": int(chunk)}
-    out, fmaps = {}, {}
-    for name in _needs(which, cfg):
-        field, src, tgt = P2P_SPEC[name]
-        s, t = shapes[src], shapes[tgt]
-        if cfg.n_samples:
-            kw_s = {"samples_a": s["samples"], "samples_b": t["samples"], "mask_a": s["mask"]}
-        else:
-            kw_s = {"mass_b": t["mass"], "mask_a": s["mask"], "mask_b": t["mask"]}
-        involutive = cfg.involutive_self and name.startswith("self")
-        key = (name, cfg.k_end, cfg.step, involutive, cfg.n_samples, cfg.bijective)
-        if memo is not None and key in memo:
-            fmaps[name], out[name] = memo[key]
-            continue
-        if cfg.bijective:
-            kind = name.split("_")[0]
-            if kind == "self":  # a self map and its inverse are the same map
-                C = getattr(maps, field)
-                C_ab, C_ba, p2p, _ = zoomout_bijective(C, C, s["evecs"], s["evecs"], s["mass"], s["mass"],
-                                                       k_end=cfg.k_end, step=cfg.step, mask_a=s["mask"],
-                                                       mask_b=s["mask"], **kw)
-                fmaps[name], out[name] = C_ab, p2p
-            else:  # p2p_ab and p2p_ba of this kind at once, from C_mn (a -> b) and C_nm (b -> a)
-                a_, b_ = shapes["a"], shapes["b"]
-                C_ab, C_ba, p2p_ba, p2p_ab = zoomout_bijective(
-                    getattr(maps, f"{kind}_mn"), getattr(maps, f"{kind}_nm"), a_["evecs"], b_["evecs"], a_["mass"],
-                    b_["mass"], k_end=cfg.k_end, step=cfg.step, mask_a=a_["mask"], mask_b=b_["mask"], **kw)
-                got = {f"{kind}_ab": (C_ba, p2p_ab), f"{kind}_ba": (C_ab, p2p_ba)}
-                for nm, v in got.items():
-                    if memo is not None:
-                        memo[(nm,) + key[1:]] = v
-                fmaps[name], out[name] = got[name]
-            if memo is not None:
-                memo[key] = (fmaps[name], out[name])
-            continue
-        fmaps[name], out[name] = zoomout(getattr(maps, field), s["evecs"], t["evecs"], k_end=cfg.k_end, step=cfg.step,
-                                         involutive=involutive, **kw_s, **kw)
-        if memo is not None:
-            memo[key] = (fmaps[name], out[name])
+    memo = {} if memo is None else memo  # also within one call: a bijective run yields two maps
+
+    def key(name):  # involutive matters for self maps only, so direct maps are shared across it
+        return (name, cfg.k_end, cfg.step, cfg.involutive_self and name.startswith("self"), cfg.n_samples,
+                cfg.bijective)
+
+    needed = _needs(which, cfg)
+    for name in needed:
+        if key(name) not in memo:
+            for produced, result in _run_zoomout(name, maps, shapes, cfg, kw).items():
+                memo[key(produced)] = result
+    fmaps = {name: memo[key(name)][0] for name in needed}
+    out = {name: memo[key(name)][1] for name in needed}
     for name in which:
         if name.startswith("symmetric") and cfg.symmetric != "zoomout":
             x, y = name[-2], name[-1]

@@ -85,6 +85,11 @@ def zoomout_flops(n_a: int, n_b: int, k_a0: int, k_b0: int, k_end: int, step: in
     return f
 
 
+def _widen(C, w: int, w_prev: int):
+    """A scan's carried ``(w_prev, w_prev)`` map at the next segment's width ``w`` (cut or zero-padded)."""
+    return C[:w, :w] if w <= w_prev else jnp.pad(C, ((0, w - w_prev), (0, w - w_prev)))
+
+
 @functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum", "involutive"))
 def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, *, k_end, step, chunk, width_quantum,
                  involutive=False):
@@ -131,7 +136,7 @@ def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, *, k_end, step, c
     w_prev = k_end
     for w, ts in segs:
         pa, pb = phi_a[:, :w], phi_b[:, :w]
-        Cw = C[:w, :w] if w <= w_prev else jnp.pad(C, ((0, w - w_prev), (0, w - w_prev)))
+        Cw = _widen(C, w, w_prev)
         xs = (
             jnp.asarray([kb[t] for t in ts], jnp.int32),
             jnp.asarray([ka[t + 1] for t in ts], jnp.int32),
@@ -317,9 +322,6 @@ def _bijective_jit(C_ab0, C_ba0, evecs_a, evecs_b, mass_a, mass_b, mask_a, mask_
     for w, ts in segs:
         pa, pb = phi_a[:, :w], phi_b[:, :w]
 
-        def take(C):
-            return C[:w, :w] if w <= w_prev else jnp.pad(C, ((0, w - w_prev), (0, w - w_prev)))
-
         def body(carry, x, pa=pa, pb=pb, w=w):
             k_t, k_n = x
             Cab, Cba = carry
@@ -329,7 +331,7 @@ def _bijective_jit(C_ab0, C_ba0, evecs_a, evecs_b, mass_a, mass_b, mask_a, mask_
             return (Cab, Cba), None
 
         xs = (jnp.asarray([ks[t] for t in ts], jnp.int32), jnp.asarray([ks[t + 1] for t in ts], jnp.int32))
-        (C_ab, C_ba), _ = lax.scan(body, (take(C_ab), take(C_ba)), xs)
+        (C_ab, C_ba), _ = lax.scan(body, (_widen(C_ab, w, w_prev), _widen(C_ba, w, w_prev)), xs)
         w_prev = w
     p2p_ba, p2p_ab = maps(C_ab, C_ba, phi_a, phi_b, k_end, k_end)
     return C_ab, C_ba, p2p_ba, p2p_ab

@@ -189,8 +189,8 @@ def main(argv):
         if n not in prepared:
             prepared[n] = p = matcher.prepare(ds.mesh(n))
             desc[n] = matcher.descriptors(p)
-            geo[n] = GeodesicDistances(ds.mesh(n), mode="exact", cutoff=0.0 if FLAGS.n_landmarks else None) \
-                if FLAGS.n_landmarks else GeodesicDistances(ds.mesh(n), mode="exact")
+            # on landmark rows: truncated exact rows, as training's validation
+            geo[n] = GeodesicDistances(ds.mesh(n), mode="exact", **({"cutoff": 0.0} if FLAGS.n_landmarks else {}))
             samples = {s: np.asarray(farthest_point_sample(ds.mesh(n).vertices, s), np.int32)
                        for s in {all_v[v].n_samples for v in chosen} if s}
             arrays[n] = {"evecs": jax.numpy.asarray(p.evecs), "mask": p.mask, "mass": p.mass, "samples": samples}
