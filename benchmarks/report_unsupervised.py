@@ -80,6 +80,38 @@ def _full_row(path):
             "wall_time_s": res.get("wall_time_s")}
 
 
+ABLATION_RUNS = os.path.join("benchmarks", "runs", "faust_unsup_ablation")
+ABLATION_STEP = 250
+
+
+def _val_at(run_dir, step):
+    """The validation entry of ``history.jsonl`` at ``step`` (None if the run has not reached it)."""
+    p = os.path.join(REPO, run_dir, "history.jsonl")
+    if not os.path.isfile(p):
+        return None
+    for line in open(p):
+        r = json.loads(line)
+        if r.get("step") == step and "val" in r:
+            return r["val"]
+    return None
+
+
+def ablation():
+    """Leave-one-term-out runs of ``experiments/unsup_ablation.sh``: validation at step 250 of
+    each, beside the full loss (the committed run at the same step of the same schedule)."""
+    from dfmjax.unsupervised import TERMS
+
+    full = _val_at(os.path.join("benchmarks", "runs", UNSUP_ROWS["unsup_mirror"][1]), ABLATION_STEP)
+    rows = {"all terms": full}
+    for t in TERMS + ("none",):
+        v = _val_at(os.path.join(ABLATION_RUNS, f"without_{t}"), ABLATION_STEP)
+        rows["all terms (re-run)" if t == "none" else f"without {t}"] = v
+    return {"step": ABLATION_STEP, "split": "val (tr_reg_070-079, 8 pairs, raw maps)",
+            "reference": f"benchmarks/runs/{UNSUP_ROWS['unsup_mirror'][1]}", "rows": rows,
+            "missing": [t for t in TERMS if rows[f"without {t}"] is None],
+            "command": "bash experiments/unsup_ablation.sh; python benchmarks/report_unsupervised.py"}
+
+
 def main():
     from _common import write_report
 
@@ -134,7 +166,7 @@ def main():
     timing = json.load(open(os.path.join(RES, "adapt.json"))) if os.path.isfile(os.path.join(RES, "adapt.json")) else {}
     doc = {"rows": rows, "adapt_200_steps_s": timing.get("adapt_200_steps_s"), "adapt_timing": timing or None,
            "targets": {"faust_unsupervised": TARGETS, "adapt_200_steps_s": 120.0},
-           "not_run": {"ablation": "one training per dropped term on the validation split"},
+           "ablation": ablation(), "not_run": {},
            "command": "python benchmarks/report_unsupervised.py"}
     f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     if not os.path.isfile(full):
@@ -169,7 +201,21 @@ def main():
             pts = ", ".join(f"{v['step']}: {f(v['val'].get('direct'))} / {f(v['val'].get('symmetric'))} / "
                             f"{f(v['val'].get('self_symmetry'))}" for v in t["val_curve"])
             lines.append(f"- {n} ({t['steps']} steps, {t['wall_s'] / 60:.0f} min): {pts}")
-    lines += ["", "Not run yet: " + "; ".join(f"{k} ({v})" for k, v in doc["not_run"].items())]
+    ab = doc["ablation"]
+    if ab["missing"]:
+        doc["not_run"]["ablation"] = "no run yet without: " + ", ".join(ab["missing"])
+    lines += ["", f"## Loss-term ablation (validation split, step {ab['step']} of the 1,000-step schedule)", "",
+              "Each run drops one term (weight 0) from `faust_unsup_mirror.py` and is scored on the 8 validation "
+              "pairs with raw maps (×100) at the same step as the full run; the training read no correspondence. "
+              f"Command: `{ab['command']}`.", "",
+              "| loss | direct | symmetric | self-symmetry |", "|---|---|---|---|"]
+    for n, v in ab["rows"].items():
+        if v is None:
+            lines.append(f"| {n} | not run | | |")
+        else:
+            lines.append(f"| {n} | {f(v.get('direct'))} | {f(v.get('symmetric'))} | {f(v.get('self_symmetry'))} |")
+    if doc["not_run"]:
+        lines += ["", "Not run yet: " + "; ".join(f"{k} ({v})" for k, v in doc["not_run"].items())]
     write_report(RES, "unsupervised", doc, lines)
 
 

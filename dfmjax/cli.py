@@ -100,7 +100,14 @@ def start(argv, cache_dir: str = None) -> None:
 
 
 def load_config_file(path: str):
-    """Load ``get_config()`` from a Python config file (Flax-examples style)."""
+    """Load ``get_config()`` from a Python config file (Flax-examples style).
+
+    ``path`` may end in ``:arg`` (big_vision style, e.g. ``faust_unsup_ablation.py:orientation``):
+    the text after the last colon is passed as ``get_config(arg)``.
+    """
+    arg = None
+    if not os.path.isfile(path) and ":" in os.path.basename(path):
+        path, arg = path.rsplit(":", 1)
     if not os.path.isfile(path):
         raise DfmError(f"--config {path}: no such config file")
     spec = importlib.util.spec_from_file_location("dfmjax_user_config", path)
@@ -111,4 +118,11 @@ def load_config_file(path: str):
         raise DfmError(f"--config {path}: cannot be loaded ({type(e).__name__}: {e})") from None
     if not hasattr(mod, "get_config"):
         raise DfmError(f"--config {path}: defines no get_config()")
-    return mod.get_config()
+    if arg is None:
+        return mod.get_config()
+    try:
+        return mod.get_config(arg)
+    except DfmError as e:
+        raise DfmError(f"--config {path}:{arg}: {e}") from None
+    except TypeError as e:
+        raise DfmError(f"--config {path}:{arg}: get_config() takes no argument ({e})") from None

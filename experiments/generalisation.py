@@ -164,9 +164,8 @@ def render(models, horse_models, wall_s=None):
     from dfmjax.cache import atomic_write_text
     from dfmjax.generalisation import load_cells, markdown
 
-    names = list(dict.fromkeys(list(models) + list(horse_models)))
-    if not names or FLAGS.adapt_steps or FLAGS.render_only:  # every model with records
-        names = sorted(d for d in os.listdir(FLAGS.records) if os.path.isdir(os.path.join(FLAGS.records, d)))
+    # the table is every model with records (a run adds or refreshes its own rows, never drops others')
+    names = sorted(d for d in os.listdir(FLAGS.records) if os.path.isdir(os.path.join(FLAGS.records, d)))
     rows = {}
     for n in names:
         cells = load_cells(FLAGS.records, n)

@@ -107,3 +107,27 @@ def test_evaluate_mismatched_checkpoint(tmp_path):
     rc, _, err = _run("evaluate.py", "--checkpoint", str(wd), "--data_root", root, "--out", str(out))
     _assert_one_clear_line(rc, err, "config")
     assert not out.exists()
+
+
+def test_config_argument_selects_an_ablation_and_refuses_unknown_ones():
+    """``config.py:arg`` passes ``arg`` to ``get_config``: the ablation config drops exactly the
+    named term (and keeps every other field of the run it ablates); an unknown term, or an
+    argument to a config that takes none, is one clear error naming the file."""
+    import dataclasses
+
+    from dfmjax.cli import load_config_file
+    from dfmjax.errors import DfmError
+    from dfmjax.unsupervised import TERMS, UnsupervisedConfig
+
+    cfgs = os.path.join(REPO, "experiments", "configs")
+    full = load_config_file(os.path.join(cfgs, "faust_unsup_mirror.py"))
+    assert load_config_file(os.path.join(cfgs, "faust_unsup_ablation.py:none")) == full
+    for term in TERMS:
+        cfg = load_config_file(os.path.join(cfgs, f"faust_unsup_ablation.py:{term}"))
+        loss = UnsupervisedConfig.from_items(cfg.loss_cfg)
+        assert [t for t in TERMS if getattr(loss, t) == 0] == [term]
+        assert dataclasses.replace(cfg, loss_cfg=full.loss_cfg) == full
+    with pytest.raises(DfmError, match="faust_unsup_ablation.py:nope.*unknown loss term"):
+        load_config_file(os.path.join(cfgs, "faust_unsup_ablation.py:nope"))
+    with pytest.raises(DfmError, match="faust_wks.py:x.*takes no argument"):
+        load_config_file(os.path.join(cfgs, "faust_wks.py:x"))

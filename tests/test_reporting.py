@@ -279,3 +279,27 @@ def test_refresh_readme_follows_the_rendered_rows():
     out = rep.refresh_readme(readme, texts)
     assert "| y | 2.00 |" in out and "9.99" not in out and out.endswith("\nmore\n")
     assert rep.refresh_readme(out, texts) == out
+
+
+def test_unsupervised_ablation_is_the_runs_validation_at_its_step():
+    """unsupervised.{json,md}'s loss-term ablation: each row is the validation entry of its run's
+    committed history at the ablation step (the full loss: the committed unsupervised run), and
+    a term without a run is listed as missing, never filled in."""
+    ab = _load("unsupervised.json")["ablation"]
+    md = open(os.path.join(RESULTS, "unsupervised.md")).read()
+    runs = {"all terms": os.path.join(REPO, ab["reference"])}
+    for name in ab["rows"]:
+        if name.startswith("without "):
+            runs[name] = os.path.join(REPO, "benchmarks", "runs", "faust_unsup_ablation", "without_" + name[8:])
+    assert runs["all terms"] and ab["rows"]["all terms"] is not None
+    for name, wd in runs.items():
+        p = os.path.join(wd, "history.jsonl")
+        vals = [r["val"] for r in map(json.loads, open(p)) if r.get("step") == ab["step"] and "val" in r] \
+            if os.path.isfile(p) else []
+        row, cells = ab["rows"][name], _rows(md, name)[0]
+        if not vals:
+            assert row is None and cells[1] == "not run" and name[8:] in ab["missing"]
+            continue
+        assert row == vals[0]
+        assert [_num(c) for c in cells[1:4]] == pytest.approx(
+            [row["direct"], row["symmetric"], row["self_symmetry"]], abs=0.006)
