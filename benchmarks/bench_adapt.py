@@ -4,10 +4,11 @@
 
 Times, on one pair (tr_reg_080, tr_reg_081; 4,999 / 5,000 vertices padded to 5,120):
 ``prepare_s`` (pre-processing both shapes: eigenbasis, operators, WKS, orientation tensors;
-with a cold cache), ``compile_s`` (the first step, jit compilation included), ``steps_s``
-(the remaining ``steps - 1`` steps), ``adapt_200_steps_s`` = compile + all steps (what a
-user waits for once the shapes are prepared) and ``total_s`` (everything, preparation
-included). The peer in the same run is a supervised training step on the same pair and
+with a cold cache), ``adapt_200_steps_s`` (one ``adapt`` call of ``steps`` steps in a fresh
+process: what a user waits for once the shapes are prepared, the step's compilation
+included), ``unsupervised_step_s`` (a step once compiled, timed over a second call that
+reuses the compiled step), ``compile_s`` (the difference), ``adapt_steps_warm_s`` (the
+steps alone) and ``total_s`` (preparation included). The peer in the same run is a supervised training step on the same pair and
 model (``supervised_step_s``): the unsupervised step's cost is stated as a ratio to it,
 since the machine is shared and absolute times drift with its load (recorded).
 
@@ -61,14 +62,19 @@ def main():
     bank = bank_from_meshes(meshes, cfg.model, orient_fn=orientation_tensor)
     prepare_s = time.time() - t0
 
-    # the first step alone (compilation), then the rest
-    t0 = time.time()
-    adapt(cfg.model, params, bank, AdaptConfig(steps=1), progress=False)
-    compile_s = time.time() - t0
+    # cold: a fresh process's first adaptation (the step's jit compilation included), then the
+    # same again with the compiled step reused (adapt keeps it per config), for the step cost
+    from dfmjax import adapt as adapt_mod
+
+    adapt_mod._adapt_step.cache_clear()
     t0 = time.time()
     _, losses = adapt(cfg.model, params, bank, AdaptConfig(steps=args.steps), progress=False)
-    all_steps_s = time.time() - t0  # compiles again (a new jit), so subtract one compile
-    per_step = (all_steps_s - compile_s) / max(args.steps - 1, 1)
+    cold_s = time.time() - t0
+    n_warm = min(args.steps, 50)
+    t0 = time.time()
+    adapt(cfg.model, params, bank, AdaptConfig(steps=n_warm), progress=False)
+    per_step = (time.time() - t0) / n_warm
+    compile_s = max(cold_s - per_step * args.steps, 0.0)
 
     # peer: the supervised step on the same pair and model (device bank, same jit path)
     sup_bank = build_bank(ds, names, cfg.model, progress=False)
@@ -89,9 +95,9 @@ def main():
         info=run_info(), checkpoint=os.path.relpath(os.path.abspath(args.checkpoint), REPO), checkpoint_step=step,
         pair=names, n_vertices=[m.n_vertices for m in meshes], steps=args.steps,
         prepare_s=round(prepare_s, 2), compile_s=round(compile_s, 2), unsupervised_step_s=round(per_step, 4),
-        adapt_200_steps_s=round(compile_s + per_step * (args.steps - 1), 1) if args.steps == 200 else None,
-        adapt_steps_s=round(compile_s + per_step * (args.steps - 1), 1),
-        total_s=round(prepare_s + compile_s + per_step * (args.steps - 1), 1),
+        adapt_200_steps_s=round(cold_s, 1) if args.steps == 200 else None,
+        adapt_steps_s=round(cold_s, 1), adapt_steps_warm_s=round(per_step * args.steps, 1),
+        total_s=round(prepare_s + cold_s, 1),
         supervised_step_s=round(sup_step, 4), unsupervised_over_supervised=round(per_step / sup_step, 2),
         loss_first=float(losses[0]), loss_last=float(losses[-1]), target_s=120.0,
     )
