@@ -106,6 +106,7 @@ def ablation():
     for t in TERMS + ("none",):
         v = _val_at(os.path.join(ABLATION_RUNS, f"without_{t}"), ABLATION_STEP)
         rows["all terms (re-run)" if t == "none" else f"without {t}"] = v
+    rows["all terms (seed 1)"] = _val_at(os.path.join(ABLATION_RUNS, "without_none_seed1"), ABLATION_STEP)
     return {"step": ABLATION_STEP, "split": "val (tr_reg_070-079, 8 pairs, raw maps)",
             "reference": f"benchmarks/runs/{UNSUP_ROWS['unsup_mirror'][1]}", "rows": rows,
             "missing": [t for t in TERMS if rows[f"without {t}"] is None],
