@@ -278,7 +278,9 @@ def make_validation_fn(cfg, dataset: ShapeDataset, k_refine: int = 0, n_landmark
     if which == "test":
         raise DfmError("validation never reads the test split (val_split='test')")
     names = dataset.split(which)
-    rng = np.random.default_rng(cfg.seed + 12345)
+    # the same pairs for every training seed, so that runs differing in seed are compared on
+    # the same pairs (seed 0's pairs: the generator was seeded with cfg.seed + 12345 before)
+    rng = np.random.default_rng(12345)
     idx = rng.choice(len(names), size=(cfg.n_val_pairs, 2))
     pairs = [(names[i], names[j if j != i else (j + 1) % len(names)]) for i, j in idx]
 

@@ -122,6 +122,11 @@ def test_make_validation_fn_scores_fixed_training_pairs(family, monkeypatch):
     assert all(a in train_split and b in train_split and a != b for a, b in pairs1)  # never the test split
     assert params1 is p1 and params2 is p2 and refine1 is False  # the parameters it is handed, raw maps
     assert r1 != r2
+    # another training seed scores the same pairs (runs that differ in seed stay comparable)
+    import dataclasses
+
+    evaluation.make_validation_fn(dataclasses.replace(cfg, seed=0), family)(p1, 30)
+    assert seen[-1][0] == pairs1
     with pytest.raises(DfmError, match="test split"):
         evaluation.make_validation_fn(TrainConfig(model=TINY_DN, data_root=family.root, n_val_pairs=2,
                                                   **({"val_split": "test"} if "val_split" in
