@@ -6,8 +6,8 @@ Times, on one pair (tr_reg_080, tr_reg_081; 4,999 / 5,000 vertices padded to 5,1
 ``prepare_s`` (pre-processing both shapes: eigenbasis, operators, WKS, orientation tensors;
 with a cold cache), ``adapt_200_steps_s`` (one ``adapt`` call of ``steps`` steps in a fresh
 process: what a user waits for once the shapes are prepared, the step's compilation
-included), ``unsupervised_step_s`` (a step once compiled, timed over a second call that
-reuses the compiled step), ``compile_s`` (the difference), ``adapt_steps_warm_s`` (the
+included), ``unsupervised_step_s`` (a step once compiled: the median over the call's 20-step
+blocks after the first), ``compile_s`` (the first block's excess over 20 such steps), ``adapt_steps_warm_s`` (the
 steps alone) and ``total_s`` (preparation included). The peer in the same run is a supervised training step on the same pair and
 model (``supervised_step_s``): the unsupervised step's cost is stated as a ratio to it,
 since the machine is shared and absolute times drift with its load (recorded).
@@ -67,14 +67,16 @@ def main():
     from dfmjax import adapt as adapt_mod
 
     adapt_mod._adapt_step.cache_clear()
+    stamps = []  # wall time at every 20th step (adapt's log callback), for the step cost
     t0 = time.time()
-    _, losses = adapt(cfg.model, params, bank, AdaptConfig(steps=args.steps), progress=False)
+    _, losses = adapt(cfg.model, params, bank, AdaptConfig(steps=args.steps), progress=False,
+                      log=lambda _msg: stamps.append(time.time()))
     cold_s = time.time() - t0
-    n_warm = min(args.steps, 50)
-    t0 = time.time()
-    adapt(cfg.model, params, bank, AdaptConfig(steps=n_warm), progress=False)
-    per_step = (time.time() - t0) / n_warm
-    compile_s = max(cold_s - per_step * args.steps, 0.0)
+    if len(stamps) >= 3:  # median over the 20-step blocks after the first (which holds the compile)
+        per_step = float(np.median(np.diff(stamps))) / 20.0
+        compile_s = max(stamps[0] - t0 - 20 * per_step, 0.0)
+    else:
+        per_step, compile_s = cold_s / args.steps, float("nan")
 
     # peer: the supervised step on the same pair and model (device bank, same jit path)
     sup_bank = build_bank(ds, names, cfg.model, progress=False)
