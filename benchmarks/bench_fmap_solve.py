@@ -1,8 +1,12 @@
-"""Six-map solve throughput: jit+vmap over pairs vs a straightforward numpy loop over rows.
+"""Six-map solve throughput: jit+vmap over pairs vs numpy, batched and as a loop over rows.
 
-Both solve the same problems (docs/method.md §3: six maps per pair, each row of
-each map one ``k x k`` system) in float32, in the same run; the figure is
-pairs per second and the ratio. Writes ``benchmarks/results/fmap_solve.json``.
+All three solve the same problems (docs/method.md §3: six maps per pair, each
+row of each map one ``k x k`` system) in float32, in the same run, interleaved.
+The headline ratio (``speedup``) is against the strongest numpy version: every
+row of every pair of the batch as ONE stacked ``np.linalg.solve`` per map
+(LAPACK in a C loop, no Python loop). ``speedup_vs_numpy_row_loop`` is against a
+Python loop over pairs and rows (what a straightforward port does). Writes
+``benchmarks/results/fmap_solve.json``.
 
     python benchmarks/bench_fmap_solve.py --k 30 --dim 128 --batch 4 --batch 32
 """
@@ -54,6 +58,30 @@ def numpy_six_maps(F1, F2, G1, G2, ev_m, ev_n, lam):
     )
 
 
+def numpy_six_maps_batched(F1, F2, G1, G2, ev_m, ev_n, lam):
+    """Reference, batched: the same six maps for ``B`` pairs at once (inputs with a leading ``B``),
+    each map one ``np.linalg.solve`` over a ``(B, k, k, k)`` stack of row systems."""
+
+    def solve(X, Y, es, et):  # X (B, k, D), Y (B, k', D), es (B, k), et (B, k')
+        k = X.shape[1]
+        XXt = X @ X.transpose(0, 2, 1)  # (B, k, k)
+        dmu = (et[:, :, None] - es[:, None, :]) ** 2  # (B, k', k): row i's penalty on column j
+        A = XXt[:, None] + lam * (np.eye(k, dtype=X.dtype) * dmu[:, :, None, :])  # (B, k', k, k)
+        rhs = np.einsum("bjd,bid->bij", X, Y)  # (B, k', k): X @ Y[i]
+        return np.linalg.solve(A, rhs[..., None])[..., 0]
+
+    cat = np.concatenate
+    xm, xn = cat([F1, F2], 2), cat([G1, G2], 2)
+    return SixMaps(
+        solve(xm, xn, ev_m, ev_n),
+        solve(xn, xm, ev_n, ev_m),
+        solve(xm, cat([G2, G1], 2), ev_m, ev_n),
+        solve(xn, cat([F2, F1], 2), ev_n, ev_m),
+        solve(xm, cat([F2, F1], 2), ev_m, ev_m),
+        solve(xn, cat([G2, G1], 2), ev_n, ev_n),
+    )
+
+
 def timeit(fn, reps):
     ts = []
     for _ in range(reps):
@@ -93,41 +121,54 @@ def main(argv=None):
         def run_np():
             return [numpy_six_maps(F1[b], F2[b], G1[b], G2[b], ev_m[b], ev_n[b], a.lam) for b in range(B)]
 
+        def run_np_batched():
+            return numpy_six_maps_batched(F1, F2, G1, G2, ev_m, ev_n, a.lam)
+
         ref = run_np()
-        err = max(
-            float(np.abs(np.asarray(getattr(out, f))[b] - getattr(ref[b], f)).max() / max(1.0, np.abs(getattr(ref[b], f)).max()))
-            for b in range(B)
-            for f in SixMaps._fields
-        )
-        # Interleave the two so that machine load affects both alike.
-        tj, tn = [], []
+        ref_b = run_np_batched()
+
+        def rel(x, y):
+            return float(np.abs(x - y).max() / max(1.0, np.abs(y).max()))
+
+        err = max(rel(np.asarray(getattr(out, f))[b], getattr(ref[b], f)) for b in range(B) for f in SixMaps._fields)
+        err_b = max(rel(getattr(ref_b, f)[b], getattr(ref[b], f)) for b in range(B) for f in SixMaps._fields)
+        # Interleave the three so that machine load affects them alike.
+        tj, tn, tb = [], [], []
         for _ in range(a.reps):
             tj.append(timeit(run_jax, 1)[0])
+            tb.append(timeit(run_np_batched, 1)[0])
             tn.append(timeit(run_np, 1)[0])
-        tj_med, tn_med = float(np.median(tj)), float(np.median(tn))
+        tj_med, tn_med, tb_med = float(np.median(tj)), float(np.median(tn)), float(np.median(tb))
         row = dict(
             batch=B,
             jax_s_per_call=tj_med,
-            numpy_s_per_call=tn_med,
+            numpy_batched_s_per_call=tb_med,
+            numpy_row_loop_s_per_call=tn_med,
             jax_pairs_per_s=B / tj_med,
-            numpy_pairs_per_s=B / tn_med,
-            speedup=tn_med / tj_med,
+            numpy_batched_pairs_per_s=B / tb_med,
+            numpy_row_loop_pairs_per_s=B / tn_med,
+            speedup=tb_med / tj_med,
+            speedup_vs_numpy_row_loop=tn_med / tj_med,
             jax_compile_s=compile_s,
             max_rel_diff=err,
+            numpy_batched_max_rel_diff=err_b,
         )
         results.append(row)
         print(
-            f"B={B:3d}  jax {B / tj_med:9.1f} pairs/s  numpy-loop {B / tn_med:8.1f} pairs/s  "
-            f"speedup {tn_med / tj_med:6.1f}x  (compile {compile_s:.2f}s, max rel diff {err:.1e})"
+            f"B={B:3d}  jax {B / tj_med:9.1f} pairs/s  numpy batched {B / tb_med:8.1f} pairs/s ({tb_med / tj_med:5.1f}x)  "
+            f"numpy row loop {B / tn_med:8.1f} pairs/s ({tn_med / tj_med:5.1f}x)  "
+            f"(compile {compile_s:.2f}s, max rel diff {err:.1e} / {err_b:.1e})"
         )
     res = dict(
         benchmark="fmap_solve",
-        description="six regularised maps per pair (k x k per-row solves): jit+vmap over pairs vs numpy loop over rows, float32",
+        description=("six regularised maps per pair (k x k per-row solves), float32: jit+vmap over pairs vs numpy "
+                     "batched (one stacked np.linalg.solve per map; the 'speedup') and a numpy loop over rows"),
         k=k,
         descriptor_dim=D,
         lam=a.lam,
         results=results,
         speedup=results[-1]["speedup"],
+        speedup_vs_numpy_row_loop=results[-1]["speedup_vs_numpy_row_loop"],
         pairs_per_s=results[-1]["jax_pairs_per_s"],
         command=" ".join([os.path.basename(sys.executable)] + sys.argv),
         timestamp=datetime.datetime.now().isoformat(timespec="seconds"),

@@ -14,9 +14,11 @@ implementations with the same schedule:
 
 Both return ``p2p`` M -> N (pyFM: ``p2p_21`` with shape 1 = N). Errors are the
 mean geodesic error x100 of that map against the direct ground truth
-(:func:`dfmjax.metrics.map_error`, exact geodesics by default). The roofline is
-a numpy float32 matrix product 5000 x 100 x 5000 timed next to every pair;
-``roofline_fraction`` = (nominal ZoomOut FLOPs / our time) / (matmul FLOP/s).
+(:func:`dfmjax.metrics.map_error`, exact geodesics by default). For scale, a
+numpy float32 matrix product 5000 x 100 x 5000 is timed next to every pair;
+``matmul_rate_fraction`` = (nominal ZoomOut FLOPs / our time) / (that product's
+FLOP/s). It is a reference rate on the same (shared) machine, not a peak: it is
+not a roofline, and it can exceed 1 when the product is timed under more load.
 
     python benchmarks/bench_zoomout.py --n_pairs 20
 
@@ -194,8 +196,8 @@ def main(argv=None):
             matmul_gflops_per_cpu_s=mm_cpu / 1e9,
             ours_gflops=flops / res["ours_s"] / 1e9,
             ours_gflops_per_cpu_s=flops / res["ours_cpu_s"] / 1e9,
-            roofline_fraction=flops / res["ours_s"] / mm,
-            roofline_fraction_cpu_time=flops / res["ours_cpu_s"] / mm_cpu,
+            matmul_rate_fraction=flops / res["ours_s"] / mm,
+            matmul_rate_fraction_cpu_time=flops / res["ours_cpu_s"] / mm_cpu,
             load_average_1m=load,
             error_init=map_error(p2p0, gt, geo[n]),
             error_ours=map_error(res["ours"][1], gt, geo[n]),
@@ -206,7 +208,7 @@ def main(argv=None):
         rows.append(row)
         print(
             f"[{i + 1:2d}/{len(pairs)}] {m}->{n}  ours {row['ours_s']:.2f}s  pyFM {row['pyfm_s']:.2f}s  "
-            f"x{row['speedup']:.2f} (cpu-time x{row['speedup_cpu_time']:.2f}, load {load:.1f})  roofline {row['roofline_fraction']:.2f} ({row['ours_gflops']:.0f}/{row['matmul_gflops']:.0f} GF/s)  "
+            f"x{row['speedup']:.2f} (cpu-time x{row['speedup_cpu_time']:.2f}, load {load:.1f})  vs matmul {row['matmul_rate_fraction']:.2f} ({row['ours_gflops']:.0f}/{row['matmul_gflops']:.0f} GF/s)  "
             f"err init {row['error_init']:.2f} ours {row['error_ours']:.3f} pyFM {row['error_pyfm']:.3f}  "
             f"agree {row['p2p_agreement']:.3f}",
             flush=True,
@@ -224,10 +226,10 @@ def main(argv=None):
         error_ours=float(col("error_ours").mean()),
         error_pyfm=float(col("error_pyfm").mean()),
         error_init=float(col("error_init").mean()),
-        roofline_fraction=float(np.median(col("roofline_fraction"))),
+        matmul_rate_fraction=float(np.median(col("matmul_rate_fraction"))),
         n_pairs=len(rows),
         speedup_vs_pyfm_cpu_time=float(np.median(col("speedup_cpu_time"))),
-        roofline_fraction_cpu_time=float(np.median(col("roofline_fraction_cpu_time"))),
+        matmul_rate_fraction_cpu_time=float(np.median(col("matmul_rate_fraction_cpu_time"))),
         load_average_1m_mean=float(col("load_average_1m").mean()),
         timing_note=(
             "wall-clock figures are only comparable when the machine is idle; load_average_1m (2 cores) "
@@ -260,7 +262,7 @@ def main(argv=None):
     )
     print(
         f"\nspeedup vs pyFM (median over {len(rows)} pairs): {res['speedup_vs_pyfm']:.2f}x   "
-        f"roofline fraction {res['roofline_fraction']:.2f}   error ours {res['error_ours']:.3f}  "
+        f"fraction of matmul rate {res['matmul_rate_fraction']:.2f}   error ours {res['error_ours']:.3f}  "
         f"pyFM {res['error_pyfm']:.3f}  init {res['error_init']:.2f}  (x100, {a.geodesic} geodesics)"
     )
     return write_result(a.out, res)

@@ -38,50 +38,14 @@ sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 
 from _common import run_info, write_result  # noqa: E402
-
-
-def trisect(vertices: np.ndarray, faces: np.ndarray):
-    """Split every triangle into 9 (edges cut at 1/3 and 2/3, one centre vertex). Conforming, same geometry."""
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    n = len(v)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    lo, hi = e.min(1), e.max(1)
-    uniq, inv = np.unique(lo * n + hi, return_inverse=True)
-    ulo, uhi = uniq // n, uniq % n
-    m = len(uniq)
-    # Edge point t of edge (lo, hi): index n + 2 * edge + (0 for 1/3 from lo, 1 for 2/3 from lo).
-    p13 = v[ulo] + (v[uhi] - v[ulo]) / 3.0
-    p23 = v[ulo] + 2.0 * (v[uhi] - v[ulo]) / 3.0
-    edge_pts = np.stack([p13, p23], 1).reshape(-1, 3)
-    centres = v[f].mean(1)
-    new_v = np.concatenate([v, edge_pts, centres])
-    nf = len(f)
-    inv = inv.reshape(3, nf).T  # (nf, 3): edge id of (a,b), (b,c), (c,a)
-
-    def pt(u, w, eid, third):
-        """Index of the point at `third`/3 of the way from u to w on edge eid."""
-        from_lo = np.where(u < w, third, 3 - third)  # position measured from the lower index
-        return n + 2 * eid + (from_lo - 1)
-
-    a, b, c = f[:, 0], f[:, 1], f[:, 2]
-    ab1, ab2 = pt(a, b, inv[:, 0], 1), pt(a, b, inv[:, 0], 2)
-    bc1, bc2 = pt(b, c, inv[:, 1], 1), pt(b, c, inv[:, 1], 2)
-    ca1, ca2 = pt(c, a, inv[:, 2], 1), pt(c, a, inv[:, 2], 2)
-    g = n + 2 * m + np.arange(nf)
-    tris = [
-        (a, ab1, ca2), (ab1, ab2, g), (ab1, g, ca2), (ab2, b, bc1), (ab2, bc1, g),
-        (bc1, bc2, g), (bc2, c, ca1), (bc2, ca1, g), (ca1, ca2, g),
-    ]
-    new_f = np.stack([np.stack(t, 1) for t in tris], 1).reshape(-1, 3)
-    return new_v, new_f
+from _subdivide import subdivide  # noqa: E402
 
 
 def _refined_mesh(path: str, name: str):
     from dfmjax.mesh import Mesh, load_mesh, normalize_area
 
     m = load_mesh(path)
-    v, f = trisect(m.vertices, m.faces)
+    v, f = subdivide(m.vertices, m.faces, 3)  # edge trisection: 1 -> 9 triangles
     return normalize_area(Mesh(v, f, name + "_x9"))
 
 
