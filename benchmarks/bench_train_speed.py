@@ -86,11 +86,13 @@ def main():
                 print(f"{preset:18s} {label:9s} {row[f'{label}_steps_per_s']:.3f} steps/s", flush=True)
             row["speedup"] = row["current_steps_per_s"] / row["previous_steps_per_s"]
             out[preset] = row
-        res = dict(info=run_info(), baseline=a.baseline, steps_timed=a.steps, warmup=a.warmup,
-                   data="8 FAUST_r training shapes (tr_reg_000-007)", presets=out,
-                   speedup_vs_previous={k: round(v["speedup"], 2) for k, v in out.items()},
-                   targets={"diffusionnet_cpu": 2.0, "kpconv_cpu": 5.0, "kpconv_paper": 5.0})
-        write_result(a.out, res)
+            # Written after every preset, so a stopped run keeps the presets it finished.
+            res = dict(info=run_info(), baseline=a.baseline, steps_timed=a.steps, warmup=a.warmup,
+                       data="8 FAUST_r training shapes (tr_reg_000-007)", presets=out,
+                       presets_requested=a.presets.split(","),
+                       speedup_vs_previous={k: round(v["speedup"], 2) for k, v in out.items()},
+                       targets={"diffusionnet_cpu": 2.0, "kpconv_cpu": 5.0, "kpconv_paper": 5.0})
+            write_result(a.out, res)
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", base_tree], cwd=REPO, capture_output=True)
         shutil.rmtree(tmp, ignore_errors=True)
