@@ -35,6 +35,23 @@ import jax.numpy as jnp  # noqa: E402
 from dfmjax.fmaps import SixMaps, six_fmaps  # noqa: E402
 
 
+def _six_maps(solve, F1, F2, G1, G2, ev_m, ev_n):
+    """The six maps of a pair (docs/method.md §3) from a per-map ``solve(X, Y, evals_src, evals_tgt)``.
+
+    Descriptors are concatenated on their last (channel) axis, so the same assembly
+    serves one pair (``(k, D)`` arrays) and a batch of pairs (``(B, k, D)``)."""
+    cat = lambda xs: np.concatenate(xs, -1)  # noqa: E731
+    xm, xn = cat([F1, F2]), cat([G1, G2])
+    return SixMaps(
+        solve(xm, xn, ev_m, ev_n),
+        solve(xn, xm, ev_n, ev_m),
+        solve(xm, cat([G2, G1]), ev_m, ev_n),
+        solve(xn, cat([F2, F1]), ev_n, ev_m),
+        solve(xm, cat([F2, F1]), ev_m, ev_m),
+        solve(xn, cat([G2, G1]), ev_n, ev_n),
+    )
+
+
 def numpy_six_maps(F1, F2, G1, G2, ev_m, ev_n, lam):
     """Reference: for each of the six maps, a Python loop over rows with np.linalg.solve."""
 
@@ -46,16 +63,7 @@ def numpy_six_maps(F1, F2, G1, G2, ev_m, ev_n, lam):
             C[i] = np.linalg.solve(A, X @ Y[i])
         return C
 
-    cat = np.concatenate
-    xm, xn = cat([F1, F2], 1), cat([G1, G2], 1)
-    return SixMaps(
-        solve(xm, xn, ev_m, ev_n),
-        solve(xn, xm, ev_n, ev_m),
-        solve(xm, cat([G2, G1], 1), ev_m, ev_n),
-        solve(xn, cat([F2, F1], 1), ev_n, ev_m),
-        solve(xm, cat([F2, F1], 1), ev_m, ev_m),
-        solve(xn, cat([G2, G1], 1), ev_n, ev_n),
-    )
+    return _six_maps(solve, F1, F2, G1, G2, ev_m, ev_n)
 
 
 def numpy_six_maps_batched(F1, F2, G1, G2, ev_m, ev_n, lam):
@@ -70,16 +78,7 @@ def numpy_six_maps_batched(F1, F2, G1, G2, ev_m, ev_n, lam):
         rhs = np.einsum("bjd,bid->bij", X, Y)  # (B, k', k): X @ Y[i]
         return np.linalg.solve(A, rhs[..., None])[..., 0]
 
-    cat = np.concatenate
-    xm, xn = cat([F1, F2], 2), cat([G1, G2], 2)
-    return SixMaps(
-        solve(xm, xn, ev_m, ev_n),
-        solve(xn, xm, ev_n, ev_m),
-        solve(xm, cat([G2, G1], 2), ev_m, ev_n),
-        solve(xn, cat([F2, F1], 2), ev_n, ev_m),
-        solve(xm, cat([F2, F1], 2), ev_m, ev_m),
-        solve(xn, cat([G2, G1], 2), ev_n, ev_n),
-    )
+    return _six_maps(solve, F1, F2, G1, G2, ev_m, ev_n)
 
 
 def timeit(fn, reps):
