@@ -29,6 +29,11 @@ r"""Reproduce the paper's Tables 1-3 on FAUST_r, with baselines measured on the 
    numbers beside ours, target met?) and cumulative-curve figures
    ``reproduce_faust_{direct,symmetric,self_symmetry}.png``.
 
+``--merge_baselines FILE`` runs nothing either: it takes the baseline rows, their timing and
+per-pair records from FILE, the ``reproduce_faust.json`` of a ``--nolearned`` run on the same
+pair subsets (checked), into ``--out_dir``'s ``reproduce_faust.json`` (``baseline_run`` says
+which run measured them), then re-renders as ``--from_committed`` does.
+
 ``--from_committed`` runs nothing: it re-renders every committed table
 (``reproduce_faust.md``, ``robustness.md``, ``demo.md`` in ``--out_dir``) from the
 committed per-pair records (dfmjax.reporting.render_committed), and the README
@@ -94,6 +99,9 @@ flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory (default 
 flags.DEFINE_bool("progress", True, "Progress bars.")
 flags.DEFINE_bool("from_committed", False, "Run nothing: re-render every committed table in --out_dir from the "
                   "committed per-pair records.")
+flags.DEFINE_string("merge_baselines", None, "Run nothing but a merge: put the baseline rows, their timing and "
+                    "per-pair records of FILE (the reproduce_faust.json of a --nolearned run on the same pairs) "
+                    "into --out_dir's reproduce_faust.json, then re-render as --from_committed does.")
 
 
 
@@ -209,7 +217,61 @@ def from_committed(out_dir):
     return texts
 
 
+#: Keys of a run's ``timing`` that belong to the baseline rows (the rest is the learned model's).
+_BASELINE_TIMING = ("wks", "axiomatic", "axiomatic_self", "pyfm", "pyfm_self")
+
+
+def merge_baselines(src_path, out_dir):
+    """Replace the baseline rows of ``out_dir/reproduce_faust.json`` by those of the
+    ``--nolearned`` run summarised in ``src_path`` (same pair subsets, checked), keeping
+    its per-item records, so that every baseline cell can be re-derived from committed
+    records; the learned rows keep their own record files. The merged summary says which
+    run measured what (``baseline_run``)."""
+    from dfmjax.comparison import atomic_json
+    from dfmjax.errors import DfmError
+    from dfmjax.reporting import BASELINE_SPECS, LEARNED_RECORD_FILES
+
+    dst_path = os.path.join(out_dir, "reproduce_faust.json")
+    for path in (src_path, dst_path):
+        if not os.path.isfile(path):
+            raise DfmError(f"{path}: no such file")
+    with open(src_path) as f:
+        src = json.load(f)
+    with open(dst_path) as f:
+        dst = json.load(f)
+    items = (src.get("records") or {}).get("baselines")
+    if not items:
+        raise DfmError(f"{src_path}: holds no baseline records (run reproduce.py --nolearned with baseline pairs)")
+    for key in ("baseline_subset", "pyfm_subset"):
+        if src["pairs"].get(key) != dst["pairs"].get(key):
+            raise DfmError(f"{src_path}: its {key} differs from the one of {dst_path}: not the same pairs")
+    if src.get("baseline_landmarks") != dst.get("baseline_landmarks"):
+        raise DfmError(f"{src_path}: scored on {src.get('baseline_landmarks')} landmarks, "
+                       f"{dst_path} on {dst.get('baseline_landmarks')}")
+    for name in BASELINE_SPECS:
+        if name in src["rows"]:
+            dst["rows"][name] = src["rows"][name]
+    timing = {k: v for k, v in dst.get("timing", {}).items() if k not in _BASELINE_TIMING}
+    timing.update({k: v for k, v in src.get("timing", {}).items() if k in _BASELINE_TIMING or k.startswith("prepare")})
+    dst["timing"] = timing
+    learned_files = (dst.get("records") or {}).get("learned_files") or \
+        [f for f in LEARNED_RECORD_FILES if os.path.isfile(os.path.join(out_dir, f))]
+    dst["records"] = {"learned_files": learned_files, "baselines": items}
+    dst["baseline_config"] = src.get("baseline_config", dst.get("baseline_config"))
+    dst["baseline_run"] = {k: src.get(k) for k in ("command", "started", "finished", "wall_s", "code_key", "machine",
+                                                  "compute_s_total")}
+    dst["baseline_run"]["note"] = ("the baseline rows, their timing and per-pair records come from this run "
+                                   "(merged by reproduce.py --merge_baselines); the learned rows from their own "
+                                   "record files; compute_s_total above is the original run's")
+    atomic_json(dst_path, dst)
+    log(f"merged {len(items)} baseline records of {src_path} into {dst_path}")
+
+
 def main(argv):
+    if FLAGS.merge_baselines:
+        merge_baselines(FLAGS.merge_baselines, FLAGS.out_dir)
+        from_committed(FLAGS.out_dir)
+        return
     if FLAGS.from_committed:
         if len(argv) > 1:
             raise SystemExit(f"error: unexpected arguments {argv[1:]}")

@@ -84,10 +84,31 @@ def test_reproduce_table_numbers_are_record_means():
             assert _num(cells_f[col]) == pytest.approx(m, abs=0.006), (name, col, cells_f[col], m)
         assert cells_f["pairs"] == str(len(res_f["raw"]["per_pair"]))
     summary = _load("reproduce_faust.json")
-    if not (summary.get("records") or {}).get("baselines"):
+    items = (summary.get("records") or {}).get("baselines")
+    if not items:
         for name in (rep.WKS_ZO, rep.AXIOMATIC, rep.PYFM):
             for r in _rows(md, name):
                 assert all(c in (rep.NO_RECORD, "–") for c in r[4:8]), r
+        return
+    # the baseline rows of the main table: means over their pairs' (and source shapes') records
+    by_key = {(it["method"], it["item"]): it["errors"] for it in items}
+    lists = {"baselines": summary["pairs"]["baseline_subset"], "pyfm": summary["pairs"]["pyfm_subset"]}
+    for name, (method, self_method, which) in rep.BASELINE_SPECS.items():
+        plist = [tuple(p) for p in lists[which]]
+        cells_b = dict(zip(["source"] + header, _rows(md, name)[0][1:]))
+        assert cells_b["pairs"] == str(len(plist)), (name, cells_b["pairs"])
+        pair_errs = [by_key[(method, f"{a}__{b}")] for a, b in plist]
+        self_errs = [by_key[(self_method, a)] for a in sorted({a for a, _ in plist})] if self_method else []
+        for col, errs in (("direct raw", pair_errs), ("direct + ZoomOut", pair_errs),
+                          ("symmetric + ZoomOut", pair_errs), ("self-symmetry + ZoomOut", self_errs)):
+            key = {"direct raw": "direct_raw", "direct + ZoomOut": "direct_zoomout",
+                   "symmetric + ZoomOut": "symmetric_zoomout", "self-symmetry + ZoomOut": "self_symmetry_zoomout"}[col]
+            vals = [e[key] for e in errs if key in e]
+            if not vals:
+                assert cells_b[col] == "–", (name, col, cells_b[col])
+                continue
+            assert len(vals) == len(errs), (name, col, "some items lack the column")
+            assert _num(cells_b[col]) == pytest.approx(np.mean(vals), rel=0.006, abs=0.006), (name, col, cells_b[col])
 
 
 def test_robustness_table_numbers_are_record_means():
@@ -303,3 +324,76 @@ def test_unsupervised_ablation_is_the_runs_validation_at_its_step():
         assert row == vals[0]
         assert [_num(c) for c in cells[1:4]] == pytest.approx(
             [row["direct"], row["symmetric"], row["self_symmetry"]], abs=0.006)
+
+
+def _merge(src, out_dir):
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, os.path.join(REPO, "benchmarks", "reproduce.py"), "--merge_baselines", str(src),
+           "--out_dir", str(out_dir)]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=300)
+
+
+def test_merge_baselines_puts_a_baseline_run_s_records_under_the_committed_table(tmp_path):
+    """`reproduce.py --merge_baselines`: the merged table's baseline cells are the means of the
+    merged records, the learned rows stay those of their record files, and a run on other pairs
+    is refused with one line, leaving the summary as it was."""
+    out = tmp_path / "results"
+    out.mkdir()
+    for f in ["reproduce_faust.json"] + [f for f in rep.LEARNED_RECORD_FILES + tuple(f for _, f in rep.EXTRA_LEARNED)
+                                         if os.path.isfile(os.path.join(RESULTS, f))]:
+        shutil.copy(os.path.join(RESULTS, f), out / f)
+    dst = json.loads((out / "reproduce_faust.json").read_text())
+    b_pairs, p_pairs = dst["pairs"]["baseline_subset"], dst["pairs"]["pyfm_subset"]
+    items = []
+    for i, (a, b) in enumerate(b_pairs):
+        items.append({"method": "wks", "item": f"{a}__{b}", "source": a, "target": b,
+                      "errors": {"direct_raw": 10.0 + i, "direct_zoomout": 5.0}})
+        items.append({"method": "axiomatic", "item": f"{a}__{b}", "source": a, "target": b,
+                      "errors": {"direct_raw": 4.0, "direct_zoomout": 2.0 + (i % 2), "symmetric_raw": 6.0,
+                                 "symmetric_zoomout": 3.0}})
+    for a in sorted({a for a, _ in b_pairs}):
+        items.append({"method": "axiomatic_self", "item": a, "source": a, "target": None,
+                      "errors": {"self_symmetry_raw": 9.0, "self_symmetry_zoomout": 2.5}})
+    for a, b in p_pairs:
+        items.append({"method": "pyfm", "item": f"{a}__{b}", "source": a, "target": b,
+                      "errors": {"direct_raw": 4.5, "direct_zoomout": 2.25, "symmetric_raw": 7.0,
+                                 "symmetric_zoomout": 3.5}})
+    for a in sorted({a for a, _ in p_pairs}):
+        items.append({"method": "pyfm_self", "item": a, "source": a, "target": None,
+                      "errors": {"self_symmetry_raw": 8.0, "self_symmetry_zoomout": 2.75}})
+    src = dict(dst, records={"learned_files": [], "baselines": items}, command="python benchmarks/reproduce.py --nolearned",
+               code_key="test", timing={k: dict(v, total_s=1.0) for k, v in dst["timing"].items() if k != "learned_eval_s"})
+    src_path = tmp_path / "src.json"
+    src_path.write_text(json.dumps(src))
+
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(dict(src, pairs=dict(src["pairs"], pyfm_subset=p_pairs[:-1]))))
+    before = (out / "reproduce_faust.json").read_text()
+    p = _merge(bad, out)
+    assert p.returncode == 2, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "not the same pairs" in lines[0] and "pyfm_subset" in lines[0], p.stderr
+    assert (out / "reproduce_faust.json").read_text() == before
+
+    p = _merge(src_path, out)
+    assert p.returncode == 0, p.stderr
+    merged = json.loads((out / "reproduce_faust.json").read_text())
+    assert merged["records"]["baselines"] == items and merged["baseline_run"]["code_key"] == "test"
+    assert merged["timing"]["wks"]["total_s"] == 1.0 and "learned_eval_s" in merged["timing"]
+    md = (out / "reproduce_faust.md").read_text()
+    header = [c.strip() for c in md.split("| method | source |")[1].splitlines()[0].strip(" |").split("|")]
+    n = len(b_pairs)
+    want = {rep.WKS_ZO: {"direct raw": 10.0 + (n - 1) / 2, "direct + ZoomOut": 5.0},
+            rep.AXIOMATIC: {"direct raw": 4.0, "direct + ZoomOut": 2.0 + (n // 2) / n, "symmetric + ZoomOut": 3.0,
+                            "self-symmetry + ZoomOut": 2.5},
+            rep.PYFM: {"direct raw": 4.5, "direct + ZoomOut": 2.25, "symmetric + ZoomOut": 3.5,
+                       "self-symmetry + ZoomOut": 2.75}}
+    for name, cols in want.items():
+        cells = dict(zip(["source"] + header, _rows(md, name)[0][1:]))
+        for col, v in cols.items():
+            assert _num(cells[col]) == pytest.approx(v, abs=0.006), (name, col, cells[col], v)
+    # the learned row is untouched by the merge: the same cells as in the committed table
+    committed = open(os.path.join(RESULTS, "reproduce_faust.md")).read()
+    assert _rows(md, rep.LEARNED)[0] == _rows(committed, rep.LEARNED)[0]
