@@ -29,10 +29,10 @@ r"""Reproduce the paper's Tables 1-3 on FAUST_r, with baselines measured on the 
    numbers beside ours, target met?) and cumulative-curve figures
    ``reproduce_faust_{direct,symmetric,self_symmetry}.png``.
 
-``--merge_baselines FILE`` runs nothing either: it takes the baseline rows, their timing and
-per-pair records from FILE, the ``reproduce_faust.json`` of a ``--nolearned`` run on the same
-pair subsets (checked), into ``--out_dir``'s ``reproduce_faust.json`` (``baseline_run`` says
-which run measured them), then re-renders as ``--from_committed`` does.
+``--merge_baselines FILE`` runs nothing either: it puts the baseline part (pair subsets,
+rows, timing, per-pair records) of FILE, the ``reproduce_faust.json`` of a ``--nolearned``
+run, into ``--out_dir``'s ``reproduce_faust.json`` (``baseline_run`` says which run measured
+them), then re-renders as ``--from_committed`` does.
 
 ``--from_committed`` runs nothing: it re-renders every committed table
 (``reproduce_faust.md``, ``robustness.md``, ``demo.md`` in ``--out_dir``) from the
@@ -99,9 +99,9 @@ flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory (default 
 flags.DEFINE_bool("progress", True, "Progress bars.")
 flags.DEFINE_bool("from_committed", False, "Run nothing: re-render every committed table in --out_dir from the "
                   "committed per-pair records.")
-flags.DEFINE_string("merge_baselines", None, "Run nothing but a merge: put the baseline rows, their timing and "
-                    "per-pair records of FILE (the reproduce_faust.json of a --nolearned run on the same pairs) "
-                    "into --out_dir's reproduce_faust.json, then re-render as --from_committed does.")
+flags.DEFINE_string("merge_baselines", None, "Run nothing but a merge: put the baseline part (pairs, rows, timing, "
+                    "per-pair records) of FILE (the reproduce_faust.json of a --nolearned run) into --out_dir's "
+                    "reproduce_faust.json, then re-render as --from_committed does.")
 
 
 
@@ -222,11 +222,11 @@ _BASELINE_TIMING = ("wks", "axiomatic", "axiomatic_self", "pyfm", "pyfm_self")
 
 
 def merge_baselines(src_path, out_dir):
-    """Replace the baseline rows of ``out_dir/reproduce_faust.json`` by those of the
-    ``--nolearned`` run summarised in ``src_path`` (same pair subsets, checked), keeping
-    its per-item records, so that every baseline cell can be re-derived from committed
-    records; the learned rows keep their own record files. The merged summary says which
-    run measured what (``baseline_run``)."""
+    """Replace the baseline part of ``out_dir/reproduce_faust.json`` (pair subsets,
+    landmarks, rows, timing) by that of the ``--nolearned`` run summarised in
+    ``src_path``, keeping its per-item records, so that every baseline cell can be
+    re-derived from committed records; the learned rows keep their own record files.
+    The merged summary says which run measured what (``baseline_run``)."""
     from dfmjax.comparison import atomic_json
     from dfmjax.errors import DfmError
     from dfmjax.reporting import BASELINE_SPECS, LEARNED_RECORD_FILES
@@ -242,15 +242,20 @@ def merge_baselines(src_path, out_dir):
     items = (src.get("records") or {}).get("baselines")
     if not items:
         raise DfmError(f"{src_path}: holds no baseline records (run reproduce.py --nolearned with baseline pairs)")
-    for key in ("baseline_subset", "pyfm_subset"):
-        if src["pairs"].get(key) != dst["pairs"].get(key):
-            raise DfmError(f"{src_path}: its {key} differs from the one of {dst_path}: not the same pairs")
-    if src.get("baseline_landmarks") != dst.get("baseline_landmarks"):
-        raise DfmError(f"{src_path}: scored on {src.get('baseline_landmarks')} landmarks, "
-                       f"{dst_path} on {dst.get('baseline_landmarks')}")
+    if (src.get("pairs") or {}).get("learned"):
+        raise DfmError(f"{src_path}: a run with the learned model; merge the summary of a --nolearned run")
+    # the whole baseline section is replaced: pairs, landmarks, rows, timing, records
+    for key in ("baseline_subset", "pyfm_subset", "baselines", "pyfm"):
+        dst["pairs"][key] = src["pairs"][key]
+    dst["baseline_landmarks"] = src.get("baseline_landmarks")
+    dst["pyfm_note"] = src.get("pyfm_note")
+    for key in ("on_pyfm_subset", "on_baseline_subset"):  # the same-pairs tables (a --nolearned run has no
+        dst[key] = src.get(key)                           # baseline-subset table beside a learned row)
     for name in BASELINE_SPECS:
         if name in src["rows"]:
             dst["rows"][name] = src["rows"][name]
+        else:
+            dst["rows"].pop(name, None)
     timing = {k: v for k, v in dst.get("timing", {}).items() if k not in _BASELINE_TIMING}
     timing.update({k: v for k, v in src.get("timing", {}).items() if k in _BASELINE_TIMING or k.startswith("prepare")})
     dst["timing"] = timing

@@ -337,15 +337,16 @@ def _merge(src, out_dir):
 
 def test_merge_baselines_puts_a_baseline_run_s_records_under_the_committed_table(tmp_path):
     """`reproduce.py --merge_baselines`: the merged table's baseline cells are the means of the
-    merged records, the learned rows stay those of their record files, and a run on other pairs
-    is refused with one line, leaving the summary as it was."""
+    merged records, the learned rows stay those of their record files,
+    and a summary with the learned model in it is refused with one line, leaving the
+    committed summary as it was."""
     out = tmp_path / "results"
     out.mkdir()
     for f in ["reproduce_faust.json"] + [f for f in rep.LEARNED_RECORD_FILES + tuple(f for _, f in rep.EXTRA_LEARNED)
                                          if os.path.isfile(os.path.join(RESULTS, f))]:
         shutil.copy(os.path.join(RESULTS, f), out / f)
     dst = json.loads((out / "reproduce_faust.json").read_text())
-    b_pairs, p_pairs = dst["pairs"]["baseline_subset"], dst["pairs"]["pyfm_subset"]
+    b_pairs = p_pairs = dst["pairs"]["pyfm_subset"][:6]  # a run on other pairs than the committed summary's
     items = []
     for i, (a, b) in enumerate(b_pairs):
         items.append({"method": "wks", "item": f"{a}__{b}", "source": a, "target": b,
@@ -363,24 +364,28 @@ def test_merge_baselines_puts_a_baseline_run_s_records_under_the_committed_table
     for a in sorted({a for a, _ in p_pairs}):
         items.append({"method": "pyfm_self", "item": a, "source": a, "target": None,
                       "errors": {"self_symmetry_raw": 8.0, "self_symmetry_zoomout": 2.75}})
-    src = dict(dst, records={"learned_files": [], "baselines": items}, command="python benchmarks/reproduce.py --nolearned",
+    pairs = dict(dst["pairs"], learned=0, baselines=len(b_pairs), pyfm=len(p_pairs), baseline_subset=b_pairs,
+                 pyfm_subset=p_pairs)
+    src = dict(dst, pairs=pairs, on_baseline_subset=None, on_pyfm_subset={},
+               records={"learned_files": [], "baselines": items}, command="python benchmarks/reproduce.py --nolearned",
                code_key="test", timing={k: dict(v, total_s=1.0) for k, v in dst["timing"].items() if k != "learned_eval_s"})
     src_path = tmp_path / "src.json"
     src_path.write_text(json.dumps(src))
 
     bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps(dict(src, pairs=dict(src["pairs"], pyfm_subset=p_pairs[:-1]))))
+    bad.write_text(json.dumps(dict(src, pairs=dict(src["pairs"], learned=380))))
     before = (out / "reproduce_faust.json").read_text()
     p = _merge(bad, out)
     assert p.returncode == 2, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "not the same pairs" in lines[0] and "pyfm_subset" in lines[0], p.stderr
+    assert len(lines) == 1 and "bad.json" in lines[0] and "--nolearned" in lines[0], p.stderr
     assert (out / "reproduce_faust.json").read_text() == before
 
     p = _merge(src_path, out)
     assert p.returncode == 0, p.stderr
     merged = json.loads((out / "reproduce_faust.json").read_text())
     assert merged["records"]["baselines"] == items and merged["baseline_run"]["code_key"] == "test"
+    assert merged["pairs"]["baseline_subset"] == b_pairs and merged["pairs"]["learned"] == dst["pairs"]["learned"]
     assert merged["timing"]["wks"]["total_s"] == 1.0 and "learned_eval_s" in merged["timing"]
     md = (out / "reproduce_faust.md").read_text()
     header = [c.strip() for c in md.split("| method | source |")[1].splitlines()[0].strip(" |").split("|")]
@@ -392,6 +397,7 @@ def test_merge_baselines_puts_a_baseline_run_s_records_under_the_committed_table
                        "self-symmetry + ZoomOut": 2.75}}
     for name, cols in want.items():
         cells = dict(zip(["source"] + header, _rows(md, name)[0][1:]))
+        assert cells["pairs"] == str(len(b_pairs)), (name, cells["pairs"])
         for col, v in cols.items():
             assert _num(cells[col]) == pytest.approx(v, abs=0.006), (name, col, cells[col], v)
     # the learned row is untouched by the merge: the same cells as in the committed table
