@@ -97,7 +97,6 @@ def _pyfm(paths, cfg, K):
 
     def cold(a, b):
         for n in (a, b):
-            meshes.pop(paths[n], None)
             meshes[paths[n]] = _pyfm_mesh(paths[n], K)
         return run(a, b)
 

@@ -256,8 +256,11 @@ def merge_baselines(src_path, out_dir):
             dst["rows"][name] = src["rows"][name]
         else:
             dst["rows"].pop(name, None)
-    timing = {k: v for k, v in dst.get("timing", {}).items() if k not in _BASELINE_TIMING}
-    timing.update({k: v for k, v in src.get("timing", {}).items() if k in _BASELINE_TIMING or k.startswith("prepare")})
+    def baseline_key(k):
+        return k in _BASELINE_TIMING or k.startswith("prepare")  # prepare_*: the baselines' per-shape preparation
+
+    timing = {k: v for k, v in dst.get("timing", {}).items() if not baseline_key(k)}
+    timing.update({k: v for k, v in src.get("timing", {}).items() if baseline_key(k)})
     dst["timing"] = timing
     learned_files = (dst.get("records") or {}).get("learned_files") or \
         [f for f in LEARNED_RECORD_FILES if os.path.isfile(os.path.join(out_dir, f))]

@@ -297,8 +297,7 @@ def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reprod
     ]
     br = summary.get("baseline_run")
     if br:  # the baseline rows were re-run on their own and merged (reproduce.py --merge_baselines)
-        spent = sum(v.get("total_s", 0.0) + v.get("score_total_s", 0.0)
-                    for v in summary.get("timing", {}).values() if isinstance(v, dict))
+        spent = br.get("compute_s_total") or 0.0  # that run's items as they ran (reproduce.py's sum)
         lines[4:4] = ["", f"Baseline rows: `{br['command']}` (finished {br['finished']}; {spent / 60:.0f} min of "
                       "maps and exact-geodesic scoring as the items ran), merged into this "
                       "summary by `reproduce.py --merge_baselines`; the learned rows come from their own record files."]
