@@ -93,7 +93,7 @@ def child_steps(family: str, steps: int, out: str) -> None:
     from dfmjax import distributed as dist
     from dfmjax.batching import build_bank
     from dfmjax.datasets import ShapeDataset
-    from dfmjax.train import batch_for_step, init_params, make_optimizer, make_train_step
+    from dfmjax.train import batch_for_step, init_params, make_optimizer, make_train_step, train_step_fn
 
     logging.set_verbosity(logging.ERROR)
     cfg = tiny_config(family, steps)
@@ -107,7 +107,9 @@ def child_steps(family: str, steps: int, out: str) -> None:
         step_fn = make_train_step(cfg, opt)
         batches = [jax.device_put(batch_for_step(bank, cfg, s)) for s in range(steps + 1)]
     else:
-        step_fn = dist.make_sharded_train_step(cfg, opt, mesh)
+        # the host-batch step: (params, opt_state, rec_m, rec_n, lm, key), the batch arguments sharded
+        step_fn = dist.make_sharded_train_step(train_step_fn(cfg, opt, sequential=False), mesh, n_args=6,
+                                               batch_args=(2, 3, 4), n_out=3)
         params, opt_state = dist.replicate((params, opt_state), mesh)
         batches = [dist.shard_batch(batch_for_step(bank, cfg, s), mesh, cfg.batch_pairs) for s in range(steps + 1)]
     key = jax.random.PRNGKey(0)

@@ -35,7 +35,7 @@ from dfmjax.batching import ShapeBank, bank_from_meshes
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh
 from dfmjax.model import ModelConfig
-from dfmjax.train import TrainingDiverged, device_bank, make_bank_step, make_optimizer, step_pairs
+from dfmjax.train import TrainingDiverged, commit_state, device_bank, make_bank_step, make_optimizer, step_pairs
 from dfmjax.train_config import TrainConfig
 from dfmjax.unsupervised import orientation_tensor
 
@@ -116,7 +116,7 @@ def adapt(model: ModelConfig, params, bank: ShapeBank, acfg: AdaptConfig = Adapt
                        "(build the bank with orient_fn=dfmjax.unsupervised.orientation_tensor)")
     tcfg = adapt_train_config(model, acfg)
     optimizer, step_fn = _adapt_step(tcfg)
-    opt_state = optimizer.init(params)
+    params, opt_state = commit_state((params, optimizer.init(params)))  # one compilation, not two
     dbank = device_bank(bank, tcfg)
     base_key = jax.random.PRNGKey(acfg.seed)
     losses = np.zeros(acfg.steps, np.float32)

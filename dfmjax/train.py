@@ -10,7 +10,14 @@ on resume, so no step is recorded twice).
 
 Speed: the whole training bank is put on the device once (:func:`device_bank`) and
 the jit-compiled step (:func:`make_bank_step`) receives only the step's ``(B, 2)``
-pair indices and gathers the records itself; the step compiles once per run.
+pair indices and gathers the records itself; the step compiles once per run. On one
+device the pairs of a step are mapped with :func:`jax.lax.map` (one pair after the
+other, each with plain matrix products), not :func:`jax.vmap`: on XLA's CPU backend the
+batched products of a vmapped network made the same work 1.3x (1 pair) to 1.4x (4 pairs)
+slower (the CPU preset's loss and gradient on two 5k-vertex FAUST_r shapes: 436 against
+339 ms, 2.34 against 1.65 s; ``benchmarks/results/train_speed.json`` has the end-to-end
+step). A step sharded over a device mesh keeps ``vmap``, which the partitioner splits over
+the devices.
 
 Faults: every step reports whether its loss and gradients are finite; a non-finite
 step's update is not applied (the parameters and optimiser state stay those of the
@@ -46,7 +53,7 @@ from dfmjax.train_config import TrainConfig
 from dfmjax.unsupervised import orientation_tensor
 
 __all__ = ["TrainConfig", "TrainingDiverged", "gt_six_maps", "make_optimizer", "make_train_step", "train_step_fn",
-           "bank_step_fn", "make_bank_step", "device_bank", "step_pairs", "sample_pairs", "batch_for_step", "train",
+           "bank_step_fn", "make_bank_step", "map_pairs", "device_bank", "commit_state", "step_pairs", "sample_pairs", "batch_for_step", "train",
            "load_params", "check_workdir", "history_span_s"]
 
 _manager = manager  # the old private name (tests, scripts)
@@ -98,13 +105,26 @@ def gt_six_maps(lm_m, sym_m, lm_n, sym_n) -> SixMaps:
     )
 
 
-def make_loss_fn(cfg: TrainConfig) -> Callable:
-    """``loss(params, rec_m, rec_n, gt, key) -> scalar`` mean spectral loss over a batch of pairs."""
+def map_pairs(fn: Callable, *batches, sequential: bool = True):
+    """``fn`` over the leading (pair) axis of ``batches``, outputs stacked on that axis.
+
+    ``sequential``: :func:`jax.lax.map` (one pair after the other, unbatched products: the
+    fast form on one device), else :func:`jax.vmap` (what a mesh-sharded step needs, so the
+    partitioner can split the pairs over the devices). The two agree to float rounding.
+    """
+    if sequential:
+        return jax.lax.map(lambda xs: fn(*xs), batches)
+    return jax.vmap(fn)(*batches)
+
+
+def make_loss_fn(cfg: TrainConfig, sequential: bool = True) -> Callable:
+    """``loss(params, rec_m, rec_n, gt, key) -> scalar`` mean spectral loss over a batch of pairs
+    (``sequential``: how the pairs are mapped, :func:`map_pairs`)."""
     mcfg = cfg.model
     mod = mcfg.backbone_module()
     bcfg = mcfg.backbone_config()
     if not cfg.supervised:
-        return _unsupervised_loss_fn(cfg)
+        return _unsupervised_loss_fn(cfg, sequential)
 
     def loss_fn(params, rec_m, rec_n, gt: SixMaps, key):
         if cfg.augment:
@@ -116,13 +136,13 @@ def make_loss_fn(cfg: TrainConfig) -> Callable:
 
             rec_m = jax.vmap(aug)(rec_m, keys[:b])
             rec_n = jax.vmap(aug)(rec_n, keys[b:])
-        pred = jax.vmap(pair_fmaps, in_axes=(None, None, 0, 0))(params, mcfg, rec_m, rec_n)
+        pred = map_pairs(lambda rm, rn: pair_fmaps(params, mcfg, rm, rn), rec_m, rec_n, sequential=sequential)
         return batched_spectral_loss(pred, gt)
 
     return loss_fn
 
 
-def _unsupervised_loss_fn(cfg: TrainConfig) -> Callable:
+def _unsupervised_loss_fn(cfg: TrainConfig, sequential: bool = True) -> Callable:
     """``loss(params, rec_m, rec_n, gt, key)`` of :mod:`dfmjax.unsupervised` (``gt`` is unused)."""
     from dfmjax.model import shape_features
     from dfmjax.unsupervised import UnsupervisedConfig, pair_terms, weighted_total
@@ -146,7 +166,7 @@ def _unsupervised_loss_fn(cfg: TrainConfig) -> Callable:
             _, terms = pair_terms(fm, fn, rm, rn, mcfg.k, mcfg.lam, ucfg, k)
             return weighted_total(terms, ucfg)
 
-        return jnp.mean(jax.vmap(one)(rec_m, rec_n, jax.random.split(k_loss, b)))
+        return jnp.mean(map_pairs(one, rec_m, rec_n, jax.random.split(k_loss, b), sequential=sequential))
 
     return loss_fn
 
@@ -156,12 +176,12 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
 
 
-def _guarded_update(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
+def _guarded_update(cfg: TrainConfig, optimizer: optax.GradientTransformation, sequential: bool = True) -> Callable:
     """``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss, finite)``.
 
     ``finite``: the loss and every gradient are finite; when not, the returned parameters
     and optimiser state are the inputs (the update is refused inside the step)."""
-    loss_fn = make_loss_fn(cfg)
+    loss_fn = make_loss_fn(cfg, sequential)
 
     def update(params, opt_state, rec_m, rec_n, lm, key):
         gt = jax.vmap(gt_six_maps)(*lm) if cfg.supervised else None
@@ -176,14 +196,15 @@ def _guarded_update(cfg: TrainConfig, optimizer: optax.GradientTransformation) -
     return update
 
 
-def train_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
+def train_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation, sequential: bool = True) -> Callable:
     """The (not yet compiled) step ``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss)``
     on host batches (:func:`batch_for_step`); a non-finite step leaves the state unchanged.
 
     ``lm`` is the tuple ``(lm_m, sym_m, lm_n, sym_n)`` of ``(B, L, k)`` landmark eigenvectors
     (``()`` for the unsupervised loss). :func:`bank_step_fn` is the faster form used by :func:`train`.
+    ``sequential``: how the pairs are mapped (:func:`map_pairs`; ``False`` for a mesh-sharded step).
     """
-    update = _guarded_update(cfg, optimizer)
+    update = _guarded_update(cfg, optimizer, sequential)
 
     def step(params, opt_state, rec_m, rec_n, lm, key):
         return update(params, opt_state, rec_m, rec_n, lm, key)[:3]
@@ -196,7 +217,7 @@ def make_train_step(cfg: TrainConfig, optimizer: optax.GradientTransformation) -
     return jax.jit(train_step_fn(cfg, optimizer))
 
 
-def bank_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> Callable:
+def bank_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation, sequential: bool = True) -> Callable:
     """The (not yet compiled) step on a device-resident bank.
 
     ``(params, opt_state, bank, idx, key) -> (params, opt_state, loss, finite)`` with
@@ -204,8 +225,9 @@ def bank_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation) -> C
     ``idx (B, 2) int32`` the step's pairs (:func:`step_pairs`) and ``key`` the step's key.
     The records of the pairs are gathered inside the step; ``finite`` is False when the
     loss or a gradient is not finite, and then the state is returned unchanged.
+    ``sequential``: how the pairs are mapped (:func:`map_pairs`).
     """
-    update = _guarded_update(cfg, optimizer)
+    update = _guarded_update(cfg, optimizer, sequential)
 
     def step(params, opt_state, bank, idx, key):
         im, in_ = idx[:, 0], idx[:, 1]
@@ -225,9 +247,9 @@ def make_bank_step(cfg: TrainConfig, optimizer: optax.GradientTransformation, me
     """:func:`bank_step_fn` jit-compiled: for one device, or sharded over ``mesh``
     (:func:`dfmjax.distributed.make_sharded_train_step`: the pair indices split over the
     ``"data"`` axis, everything else replicated)."""
-    fn = bank_step_fn(cfg, optimizer)
     if mesh is None:
-        return jax.jit(fn)
+        return jax.jit(bank_step_fn(cfg, optimizer))
+    fn = bank_step_fn(cfg, optimizer, sequential=False)
     from dfmjax import distributed as dist
 
     if cfg.batch_pairs % mesh.size:
@@ -245,6 +267,16 @@ def device_bank(bank: ShapeBank, cfg: TrainConfig, mesh=None) -> Dict[str, Any]:
     from dfmjax import distributed as dist
 
     return dist.replicate(tree, mesh)
+
+
+def commit_state(tree):
+    """``tree`` committed to this process's first device, as the jitted step's outputs are.
+
+    A freshly initialised optimiser state holds uncommitted scalars (Adam's step count);
+    the step's outputs are committed. Without this, step 2 of every run saw arguments
+    placed differently from step 1 and compiled the whole step a second time (15-20 s for
+    a 5k-vertex pair on 2 CPU cores)."""
+    return jax.device_put(tree, jax.local_devices()[0])
 
 
 def step_pairs(n_shapes: int, cfg: TrainConfig, step: int, rows: Optional[slice] = None) -> np.ndarray:
@@ -422,7 +454,9 @@ def train(
     step_fn = make_bank_step(cfg, optimizer, mesh)
     dbank = device_bank(bank, cfg, mesh)
     rows = None
-    if mesh is not None:
+    if mesh is None:
+        params, opt_state = commit_state((params, opt_state))
+    else:
         params, opt_state = dist.replicate((params, opt_state), mesh)
         rows = dist.process_rows(cfg.batch_pairs, mesh)
         log(f"data-parallel: {cfg.batch_pairs} pairs/step over {mesh.size} devices "

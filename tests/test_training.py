@@ -111,6 +111,43 @@ def test_kill_and_resume_is_exact(tmp_path, cfg, bank):
         train(dataclasses.replace(short, lr=1e-2), b, bank=bank, progress=False, log=lambda s: None)
 
 
+def test_a_run_compiles_its_step_once(tmp_path, cfg, bank, monkeypatch):
+    """No step of a run compiles the step again, fresh or resumed (a compilation of the step
+    costs 15-20 s on a 5k-vertex pair; test_unsupervised checks adaptation from a checkpoint,
+    where it happened). The jitted step's own cache is counted."""
+    import dfmjax.train as train_mod
+
+    made = []
+
+    def spy(*a, **k):
+        made.append(make(*a, **k))
+        return made[-1]
+
+    make = train_mod.make_bank_step
+    monkeypatch.setattr(train_mod, "make_bank_step", spy)
+    short, wd = dataclasses.replace(cfg, steps=6), str(tmp_path / "run")
+    train(short, wd, ckpt_every=2, stop_at=3, bank=bank, progress=False, log=lambda s: None)
+    train(short, wd, ckpt_every=2, bank=bank, progress=False, log=lambda s: None)  # resumes at step 2
+    assert len(made) == 2 and [f._cache_size() for f in made] == [1, 1], [f._cache_size() for f in made]
+
+
+def test_pairs_mapped_one_by_one_or_vmapped_give_the_same_loss(cfg, bank):
+    """The step maps its pairs with lax.map on one device and vmap on a mesh: same loss."""
+    import jax.numpy as jnp
+
+    from dfmjax.train import gt_six_maps, make_loss_fn
+
+    rec = lambda rows: jax.tree_util.tree_map(lambda a: jnp.asarray(a[rows]), dict(bank.records))  # noqa: E731
+    rows_m, rows_n = np.array([0, 1, 2]), np.array([3, 0, 1])
+    gt = jax.vmap(gt_six_maps)(*(jnp.asarray(x) for x in (bank.lm_evecs[rows_m], bank.sym_evecs[rows_m],
+                                                           bank.lm_evecs[rows_n], bank.sym_evecs[rows_n])))
+    params = init_params(jax.random.PRNGKey(0), cfg.model, {k: v[0] for k, v in bank.records.items()})
+    key = jax.random.PRNGKey(1)
+    values = [float(jax.jit(make_loss_fn(cfg, sequential=s))(params, rec(rows_m), rec(rows_n), gt, key))
+              for s in (True, False)]
+    np.testing.assert_allclose(values[0], values[1], rtol=1e-4)
+
+
 def test_siamese_branches_separate_weights_same_code(bank, cfg):
     p = init_params(jax.random.PRNGKey(0), cfg.model, {k: v[0] for k, v in bank.records.items()})
     s1 = jax.tree_util.tree_structure(p["feat1"])

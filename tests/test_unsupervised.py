@@ -169,6 +169,13 @@ def test_adaptation_changes_weights_deterministically_and_keeps_the_matcher(unla
     bank = bank_from_meshes(meshes, cfg.model, orient_fn=orientation_tensor)
     a1, losses = adapt(cfg.model, params, bank, acfg, progress=False)
     a2, _ = adapt(cfg.model, params, bank, acfg, progress=False)
+    from dfmjax.adapt import _adapt_step, adapt_train_config
+    from dfmjax.checkpoint import load_params
+
+    # from a checkpoint (parameters restored onto the device, a fresh optimiser state):
+    # three adaptations, one compilation of the step (step 2 once compiled it again)
+    adapt(cfg.model, load_params(wd)[1], bank, acfg, progress=False)
+    assert _adapt_step(adapt_train_config(cfg.model, acfg))[1]._cache_size() == 1
     assert losses.shape == (3,) and np.all(np.isfinite(losses))
     leaves = lambda t: [np.asarray(x) for x in jax.tree_util.tree_leaves(t)]  # noqa: E731
     for x, y in zip(leaves(a1), leaves(a2)):

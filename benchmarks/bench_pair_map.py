@@ -1,0 +1,113 @@
+"""How a training step maps its pairs: ``jax.lax.map`` (one pair after the other) against ``jax.vmap``.
+
+    python benchmarks/bench_pair_map.py
+
+The same step of this tree (:func:`dfmjax.train.bank_step_fn`), compiled twice, once per
+``sequential`` setting, on the same bank, pairs and keys, alternating the two twice in one
+process so that the machine's load hits both alike:
+
+* ``supervised_b4``: ``experiments/configs/faust_cpu.py`` (DiffusionNet CPU preset, xyz input,
+  4 pairs a step, augmentation on) on 8 FAUST_r training shapes (tr_reg_000-007);
+* ``unsupervised_b1``: a test-time adaptation step (:func:`dfmjax.adapt.adapt_train_config`:
+  the unsupervised loss, 1 pair a step) of the shipped ``faust_wks`` model on tr_reg_080/081.
+
+Steps are timed after their compilation (median of ``--steps``). Pre-processing comes from
+the cache and is not timed. Writes ``benchmarks/results/pair_map.json``
+(``speedup_map_over_vmap`` per case).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+
+def time_steps(cfg, bank, params, n_steps: int, rounds: int = 2):
+    """``{sequential: [median step seconds per round]}`` and the compile seconds."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from dfmjax.train import bank_step_fn, commit_state, device_bank, make_optimizer, step_pairs
+
+    opt = make_optimizer(cfg)
+    db = device_bank(bank, cfg)
+    n = len(bank.names)
+    out = {True: [], False: []}
+    compile_s = {True: [], False: []}
+    for _ in range(rounds):
+        for seq in (False, True):
+            fn = jax.jit(bank_step_fn(cfg, opt, sequential=seq))
+            p, st = commit_state((params, opt.init(params)))
+            t0 = time.time()
+            jax.block_until_ready(fn(p, st, db, jnp.asarray(step_pairs(n, cfg, 1)), jax.random.PRNGKey(1)))
+            compile_s[seq].append(time.time() - t0)
+            ts = []
+            for s in range(2, 2 + n_steps):
+                idx = jnp.asarray(step_pairs(n, cfg, s))
+                t0 = time.time()
+                jax.block_until_ready(fn(p, st, db, idx, jax.random.PRNGKey(s)))
+                ts.append(time.time() - t0)
+            out[seq].append(float(np.median(ts)))
+            print(f"  sequential={seq}: first call {compile_s[seq][-1]:.1f} s, step {1000 * out[seq][-1]:.0f} ms",
+                  flush=True)
+    return out, compile_s
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data_root", default=os.path.join(REPO, "..", "shared", "data", "FAUST_r"))
+    ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--out", default=os.path.join(REPO, "benchmarks", "results", "pair_map.json"))
+    args = ap.parse_args()
+
+    import jax
+    import numpy as np
+
+    from _common import run_info, write_result
+    from dfmjax.adapt import AdaptConfig, adapt_train_config
+    from dfmjax.batching import bank_from_meshes, build_bank
+    from dfmjax.checkpoint import load_params
+    from dfmjax.cli import load_config_file
+    from dfmjax.datasets import ShapeDataset
+    from dfmjax.model import init_params
+    from dfmjax.unsupervised import orientation_tensor
+
+    ds = ShapeDataset(args.data_root)
+    cases = {}
+
+    print("supervised_b4 (faust_cpu.py, 8 shapes)", flush=True)
+    cfg = dataclasses.replace(load_config_file(os.path.join(REPO, "experiments", "configs", "faust_cpu.py")),
+                              data_root=args.data_root)
+    bank = build_bank(ds, [f"tr_reg_{i:03d}" for i in range(8)], cfg.model, progress=False)
+    params = init_params(jax.random.PRNGKey(0), cfg.model, {k: v[0] for k, v in bank.records.items()})
+    cases["supervised_b4"] = (cfg, time_steps(cfg, bank, params, args.steps))
+
+    print("unsupervised_b1 (adaptation step of faust_wks, tr_reg_080/081)", flush=True)
+    mcfg_run, params, _ = load_params(os.path.join(REPO, "dfmjax", "pretrained", "faust_wks"))
+    tcfg = adapt_train_config(mcfg_run.model, AdaptConfig())
+    bank = bank_from_meshes([ds.mesh("tr_reg_080"), ds.mesh("tr_reg_081")], tcfg.model, orient_fn=orientation_tensor)
+    cases["unsupervised_b1"] = (tcfg, time_steps(tcfg, bank, params, args.steps))
+
+    res = {"info": run_info(), "steps_timed": args.steps, "cases": {}, "speedup_map_over_vmap": {}}
+    for name, (cfg, (t, c)) in cases.items():
+        vm, sq = float(np.median(t[False])), float(np.median(t[True]))
+        res["cases"][name] = {"batch_pairs": cfg.batch_pairs, "loss": cfg.loss, "vmap_step_s": round(vm, 4),
+                              "lax_map_step_s": round(sq, 4), "vmap_rounds_s": [round(x, 4) for x in t[False]],
+                              "lax_map_rounds_s": [round(x, 4) for x in t[True]],
+                              "first_call_s": {"vmap": [round(x, 1) for x in c[False]],
+                                               "lax_map": [round(x, 1) for x in c[True]]}}
+        res["speedup_map_over_vmap"][name] = round(vm / sq, 2)
+        print(f"{name}: vmap {1000 * vm:.0f} ms, lax.map {1000 * sq:.0f} ms a step: {vm / sq:.2f}x")
+    write_result(args.out, res)
+
+
+if __name__ == "__main__":
+    main()
