@@ -55,6 +55,7 @@ __all__ = [
     "orientation_tensor",
     "orientation_operators",
     "orientation_residual",
+    "orientation_residual_from_tensors",
     "bijectivity_loss",
     "orthogonality_loss",
     "involution_loss",
@@ -199,16 +200,42 @@ def orientation_residual(c_ab: jax.Array, om_a: jax.Array, om_b: jax.Array, sign
     return num / (den + 1e-12)
 
 
+def orientation_residual_from_tensors(c_ab: jax.Array, t_a: jax.Array, t_b: jax.Array, desc_a: jax.Array,
+                                      desc_b: jax.Array, sign: float) -> jax.Array:
+    """:func:`orientation_residual` of the descriptors ``desc_a (k_a, D)`` / ``desc_b (k_b, D)``
+    (channel ``d`` of a carried to channel ``d`` of b), without forming their operators.
+
+    With ``Omega^a_d = sum_l t_a[:, :, l] desc_a[l, d]``, ``C Omega^a_d = sum_l X_l desc_a[l, d]``
+    for ``X_l = C t_a[:, :, l]`` and ``Omega^b_d C = sum_l Y_l desc_b[l, d]`` for
+    ``Y_l = t_b[:, :, l] C``, so every sum over the channels is an inner product of the Gram
+    matrices ``Q = [X Y]^T [X Y]`` (``(k_a + k_b)^2``) with ``desc desc^T``:
+    ``den = <Q_aa, A A^T> + <Q_bb, B B^T>`` and ``num = den - 2 sign <Q_ab, A B^T>``.
+    The same value as the explicit form, in ``O(k^4 + k^2 D)`` instead of ``O(k^3 D)`` and no
+    ``(k, k, D)`` intermediates (the form :func:`pair_terms` uses).
+
+    Args:
+      c_ab: ``(k_b, k_a)``; t_a / t_b: ``(k, k, k)`` tensors (:func:`orientation_tensor`) of a / b.
+      desc_a, desc_b: spectral coefficients ``(k_a, D)``, ``(k_b, D)``; sign: +1 or -1.
+    """
+    kb, ka = c_ab.shape
+    x = (c_ab @ t_a.reshape(ka, ka * ka)).reshape(kb * ka, ka)  # columns: vec(C t_a[:, :, l])
+    y = jnp.einsum("ipl,pj->ijl", t_b, c_ab).reshape(kb * ka, kb)  # columns: vec(t_b[:, :, l] C)
+    den = jnp.sum((x.T @ x) * (desc_a @ desc_a.T)) + jnp.sum((y.T @ y) * (desc_b @ desc_b.T))
+    cross = jnp.sum((x.T @ y) * (desc_a @ desc_b.T))
+    return (den - 2.0 * sign * cross) / (den + 1e-12)
+
+
+def _unit(f: jax.Array) -> jax.Array:
+    return f / (jnp.linalg.norm(f, axis=-1, keepdims=True) + 1e-8)
+
+
 def soft_point_map(f_src: jax.Array, f_tgt: jax.Array, temperature: float) -> jax.Array:
     """``(S_tgt, S_src)`` row-stochastic soft map from target points to source points.
 
     Row ``y`` is ``softmax_x(<f_tgt[y], f_src[x]> / temperature)`` on L2-normalised
     features ``(S, D)``: it pulls functions back, ``f_tgt_values = Pi @ f_src_values``.
     """
-    def unit(f):
-        return f / (jnp.linalg.norm(f, axis=-1, keepdims=True) + 1e-8)
-
-    return jax.nn.softmax(unit(f_tgt) @ unit(f_src).T / temperature, axis=1)
+    return jax.nn.softmax(_unit(f_tgt) @ _unit(f_src).T / temperature, axis=1)
 
 
 def coupling_residual(c_ab: jax.Array, phi_a: jax.Array, phi_b: jax.Array, pi_ba: jax.Array) -> jax.Array:
@@ -264,33 +291,41 @@ def pair_terms(feats_m: Tuple[jax.Array, jax.Array], feats_n: Tuple[jax.Array, j
     }
 
     t_m, t_n = rec_m["fm_orient"][:k, :k, :k], rec_n["fm_orient"][:k, :k, :k]
-    om1, om2 = orientation_operators(t_m, F1), orientation_operators(t_m, F2)
-    on1, on2 = orientation_operators(t_n, G1), orientation_operators(t_n, G2)
-    cat = lambda a, b: jnp.concatenate([a, b], axis=0)  # noqa: E731  (descriptor channels)
+    # descriptor channels: (F1, F2) on M carried to (G1, G2) on N by a direct map, to (G2, G1)
+    # by a symmetric one; a self map carries (F1, F2) to (F2, F1)
+    fm_, fm_sw_ = jnp.concatenate([F1, F2], axis=1), jnp.concatenate([F2, F1], axis=1)
+    gn_, gn_sw_ = jnp.concatenate([G1, G2], axis=1), jnp.concatenate([G2, G1], axis=1)
+    orient = orientation_residual_from_tensors
     terms["orientation"] = (
-        orientation_residual(d_mn, cat(om1, om2), cat(on1, on2), +1.0)
-        + orientation_residual(d_nm, cat(on1, on2), cat(om1, om2), +1.0)
-        + orientation_residual(s_mn, cat(om1, om2), cat(on2, on1), -1.0)
-        + orientation_residual(s_nm, cat(on1, on2), cat(om2, om1), -1.0)
-        + orientation_residual(c_m, cat(om1, om2), cat(om2, om1), -1.0)
-        + orientation_residual(c_n, cat(on1, on2), cat(on2, on1), -1.0)
+        orient(d_mn, t_m, t_n, fm_, gn_, +1.0)
+        + orient(d_nm, t_n, t_m, gn_, fm_, +1.0)
+        + orient(s_mn, t_m, t_n, fm_, gn_sw_, -1.0)
+        + orient(s_nm, t_n, t_m, gn_, fm_sw_, -1.0)
+        + orient(c_m, t_m, t_m, fm_, fm_sw_, -1.0)
+        + orient(c_n, t_n, t_n, gn_, gn_sw_, -1.0)
     ) / 6.0
 
     km, kn = jax.random.split(key)
     im, in_ = _sample(km, rec_m["mask"], cfg.n_samples), _sample(kn, rec_n["mask"], cfg.n_samples)
-    fm = jnp.concatenate(feats_m, axis=1)[im]  # (S, 2D): (F1, F2) at M's samples
-    fm_sw = jnp.concatenate(feats_m[::-1], axis=1)[im]
-    fn = jnp.concatenate(feats_n, axis=1)[in_]
-    fn_sw = jnp.concatenate(feats_n[::-1], axis=1)[in_]
+    # unit (F1, F2) at M's samples, (G1, G2) at N's; swapping the halves keeps the norm
+    um, un = _unit(jnp.concatenate(feats_m, axis=1)[im]), _unit(jnp.concatenate(feats_n, axis=1)[in_])
+    half = feats_m[0].shape[1]
+    swap = lambda u: jnp.concatenate([u[:, half:], u[:, :half]], axis=1)  # noqa: E731
     pm, pn = ev_m[im], ev_n[in_]
     tau = cfg.temperature
+    # soft_point_map(f_src, f_tgt) is the row softmax of unit(f_tgt) unit(f_src)^T: the maps
+    # between M and N in both directions share one similarity matrix (a column softmax gives
+    # the other direction), and <swap(g), f> = <g, swap(f)> makes the symmetric pair share one too
+    l_direct = un @ um.T / tau  # (S_n, S_m): (G1, G2) against (F1, F2)
+    l_sym = swap(un) @ um.T / tau  # (G2, G1) against (F1, F2), = ((G1, G2) against (F2, F1))^T
+    rows, cols = (lambda l: jax.nn.softmax(l, axis=1)), (lambda l: jax.nn.softmax(l, axis=0).T)  # noqa: E731
     terms["coupling"] = (
-        coupling_residual(d_mn, pm, pn, soft_point_map(fm, fn, tau))
-        + coupling_residual(d_nm, pn, pm, soft_point_map(fn, fm, tau))
-        + coupling_residual(s_mn, pm, pn, soft_point_map(fm, fn_sw, tau))
-        + coupling_residual(s_nm, pn, pm, soft_point_map(fn, fm_sw, tau))
-        + coupling_residual(c_m, pm, pm, soft_point_map(fm, fm_sw, tau))
-        + coupling_residual(c_n, pn, pn, soft_point_map(fn, fn_sw, tau))
+        coupling_residual(d_mn, pm, pn, rows(l_direct))
+        + coupling_residual(d_nm, pn, pm, cols(l_direct))
+        + coupling_residual(s_mn, pm, pn, rows(l_sym))
+        + coupling_residual(s_nm, pn, pm, cols(l_sym))
+        + coupling_residual(c_m, pm, pm, rows(swap(um) @ um.T / tau))
+        + coupling_residual(c_n, pn, pn, rows(swap(un) @ un.T / tau))
     ) / 6.0
     return maps, terms
 

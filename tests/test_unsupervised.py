@@ -29,12 +29,14 @@ from dfmjax.unsupervised import (
     TERMS,
     UnsupervisedConfig,
     bijectivity_loss,
+    coupling_residual,
     consistency_loss,
     involution_loss,
     orientation_operators,
     orientation_residual,
     orientation_tensor,
     orthogonality_loss,
+    pair_terms,
 )
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -124,6 +126,61 @@ def test_orientation_residual_tells_reflections_from_rotations(family):
     print(f"self map: reversing {rev_gt:.3f}, preserving {pres_gt:.3f}; identity reversing {rev_id:.3f}")
     assert rev_gt < 0.5 < 1.5 < pres_gt
     assert rev_id > 1.9  # the identity carries orientation exactly as it is
+
+
+def test_fast_forms_of_the_orientation_and_coupling_terms_equal_the_explicit_ones():
+    """pair_terms computes the orientation term from Gram matrices and shares the coupling
+    term's similarity matrices; both must equal the terms written out map by map with the
+    explicit operators (orientation_operators / orientation_residual) and soft_point_map."""
+    from dfmjax.unsupervised import _project, _sample, orientation_residual_from_tensors, soft_point_map
+
+    rng = np.random.default_rng(3)
+    P, k, D = 60, 6, 5
+    f32 = lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)  # noqa: E731
+
+    def record():
+        t = rng.normal(size=(k, k, k))
+        return {"fm_evecs": f32(P, k), "fm_evals": jnp.asarray(np.sort(rng.uniform(0, 5, k)), jnp.float32),
+                "mask": jnp.ones(P, jnp.float32), "fm_orient": jnp.asarray(t - np.swapaxes(t, 1, 2), jnp.float32)}
+
+    rec_m, rec_n = record(), record()
+    feats_m, feats_n = (f32(P, D), f32(P, D)), (f32(P, D), f32(P, D))
+    cfg = UnsupervisedConfig(n_samples=17, temperature=0.3)
+    key = jax.random.PRNGKey(5)
+    maps, terms = pair_terms(feats_m, feats_n, rec_m, rec_n, k, 1e-3, cfg, key)
+    d_mn, d_nm, s_mn, s_nm, c_m, c_n = maps
+
+    F1, F2 = (_project(f, rec_m, k) for f in feats_m)
+    G1, G2 = (_project(g, rec_n, k) for g in feats_n)
+    t_m, t_n = rec_m["fm_orient"], rec_n["fm_orient"]
+    ops = lambda t, a, b: jnp.concatenate([orientation_operators(t, a), orientation_operators(t, b)], axis=0)  # noqa: E731
+    ref_orient = (orientation_residual(d_mn, ops(t_m, F1, F2), ops(t_n, G1, G2), +1.0)
+                  + orientation_residual(d_nm, ops(t_n, G1, G2), ops(t_m, F1, F2), +1.0)
+                  + orientation_residual(s_mn, ops(t_m, F1, F2), ops(t_n, G2, G1), -1.0)
+                  + orientation_residual(s_nm, ops(t_n, G1, G2), ops(t_m, F2, F1), -1.0)
+                  + orientation_residual(c_m, ops(t_m, F1, F2), ops(t_m, F2, F1), -1.0)
+                  + orientation_residual(c_n, ops(t_n, G1, G2), ops(t_n, G2, G1), -1.0)) / 6.0
+    np.testing.assert_allclose(float(terms["orientation"]), float(ref_orient), rtol=1e-4)
+    # one map on its own, both signs
+    for sign in (1.0, -1.0):
+        np.testing.assert_allclose(
+            float(orientation_residual_from_tensors(d_mn, t_m, t_n, F1, G1, sign)),
+            float(orientation_residual(d_mn, orientation_operators(t_m, F1), orientation_operators(t_n, G1), sign)),
+            rtol=1e-4)
+
+    km, kn = jax.random.split(key)
+    im, in_ = _sample(km, rec_m["mask"], cfg.n_samples), _sample(kn, rec_n["mask"], cfg.n_samples)
+    cat = lambda fs, idx: jnp.concatenate(fs, axis=1)[idx]  # noqa: E731
+    fm, fm_sw, fn, fn_sw = cat(feats_m, im), cat(feats_m[::-1], im), cat(feats_n, in_), cat(feats_n[::-1], in_)
+    pm, pn = rec_m["fm_evecs"][im], rec_n["fm_evecs"][in_]
+    tau = cfg.temperature
+    ref_coupling = (coupling_residual(d_mn, pm, pn, soft_point_map(fm, fn, tau))
+                    + coupling_residual(d_nm, pn, pm, soft_point_map(fn, fm, tau))
+                    + coupling_residual(s_mn, pm, pn, soft_point_map(fm, fn_sw, tau))
+                    + coupling_residual(s_nm, pn, pm, soft_point_map(fn, fm_sw, tau))
+                    + coupling_residual(c_m, pm, pm, soft_point_map(fm, fm_sw, tau))
+                    + coupling_residual(c_n, pn, pn, soft_point_map(fn, fn_sw, tau))) / 6.0
+    np.testing.assert_allclose(float(terms["coupling"]), float(ref_coupling), rtol=1e-4)
 
 
 def test_config_refuses_unknown_terms_and_negative_weights():
