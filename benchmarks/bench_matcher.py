@@ -12,9 +12,9 @@ holds the jit compilation and is reported separately):
 * ``warm_zoomout_s``: the same with ZoomOut 30 -> 100 on all six maps (the paper's
   protocol: every vertex, step 1);
 * ``warm_zoomout_fast_s``: the same with ``Matcher.FAST`` refinement (ZoomOut's
-  iterations on ``--fast_samples`` farthest-point samples per shape, the last point
-  map on every vertex; its accuracy against the protocol on the validation split is in
-  ``refine_ablation.md``).
+  iterations on ``--fast_samples`` farthest-point samples per shape, 5 eigenfunctions a
+  step, the last point map on every vertex; its accuracy against the protocol on the
+  validation split is in ``refine_ablation.md``, row ``sub2000_step5``).
 
 Writes ``benchmarks/results/matcher.json``.
 """
@@ -85,8 +85,8 @@ def main():
     zo_first, zo = warm(True)
     import dataclasses
 
-    fast = Matcher(matcher.model, matcher.params, refinement=dataclasses.replace(Matcher.FAST,
-                                                                                 n_samples=a.fast_samples))
+    fast_cfg = dataclasses.replace(Matcher.FAST, n_samples=a.fast_samples)
+    fast = Matcher(matcher.model, matcher.params, refinement=fast_cfg)
     fast_first, fast_zo = warm(True, fast, (fast.prepare(meshes[0]), fast.prepare(meshes[1])))
     res = dict(info=run_info(), checkpoint=os.path.relpath(os.path.abspath(a.checkpoint), REPO), pair=names,
                n_vertices=[m.n_vertices for m in meshes], repeats=a.repeats,
@@ -94,11 +94,12 @@ def main():
                warm_raw_s=round(statistics.median(raw), 3), warm_raw_first_call_s=round(raw_first, 2),
                warm_zoomout_s=round(statistics.median(zo), 3), warm_zoomout_first_call_s=round(zo_first, 2),
                warm_zoomout_fast_s=round(statistics.median(fast_zo), 3), fast_samples=a.fast_samples,
+               fast_step=fast_cfg.step,
                warm_zoomout_fast_first_call_s=round(fast_first, 2),
                all_times={"cold": cold_times, "warm_raw": raw, "warm_zoomout": zo, "warm_zoomout_fast": fast_zo},
                targets={"warm_raw_s": 1.0, "warm_zoomout_s": 3.0, "cold_per_shape_s": 10.0})
     print(f"cold {res['cold_per_shape_s']} s/shape, warm raw {res['warm_raw_s']} s, warm + ZoomOut "
-          f"{res['warm_zoomout_s']} s, fast ZoomOut ({a.fast_samples} samples) {res['warm_zoomout_fast_s']} s "
+          f"{res['warm_zoomout_s']} s, fast ZoomOut ({a.fast_samples} samples, step {fast_cfg.step}) {res['warm_zoomout_fast_s']} s "
           f"(first calls with compilation: {first_cold:.1f} / {raw_first:.1f} / "
           f"{zo_first:.1f} s); load {res['info']['load_average']}")
     write_result(a.out, res)

@@ -48,7 +48,9 @@ def define_flags() -> None:
     flags.DEFINE_string("out_dir", "matches", "Output folder.")
     flags.DEFINE_integer("k_refine", 100, "ZoomOut's final basis size (0: no refinement).")
     flags.DEFINE_integer("refine_samples", 0, "ZoomOut's iterations on this many farthest-point samples per shape "
-                         "(0: every vertex, the paper's protocol; 2000: Matcher.FAST, several times faster).")
+                         "(0: every vertex, the paper's protocol; 2000: as Matcher.FAST, several times faster).")
+    flags.DEFINE_integer("refine_step", 1, "Eigenfunctions ZoomOut adds per iteration (1: the paper's protocol; "
+                         "5: as Matcher.FAST, as accurate on the validation split with 5x fewer iterations).")
     flags.DEFINE_integer("up_axis", 1, "Vertical axis of the meshes, for the figure (0 = x, 1 = y, 2 = z; FAUST_r: 1).")
     flags.DEFINE_bool("ply", True, "Also write the colour transfer as coloured PLY meshes.")
 
@@ -142,6 +144,7 @@ def main(argv) -> None:
             raise DfmError(f"--{f} is required")
     preflight.check_int("--k_refine", FLAGS.k_refine, 0, why="0 turns refinement off")
     preflight.check_int("--refine_samples", FLAGS.refine_samples, 0, why="0 iterates on every vertex")
+    preflight.check_int("--refine_step", FLAGS.refine_step, 1)
     preflight.check_int("--up_axis", FLAGS.up_axis, 0, 2, why="0 = x, 1 = y, 2 = z")
     preflight.check_output_dir(FLAGS.out_dir, "--out_dir")
     # 2. the meshes, then the checkpoint against its config, then the meshes against the model
@@ -153,6 +156,9 @@ def main(argv) -> None:
     if 0 < FLAGS.k_refine <= k:
         raise preflight.problem("bad flag value", "--k_refine", f"{FLAGS.k_refine}: ZoomOut refines the model's "
                                 f"k={k} maps up to --k_refine, so it must exceed {k} (or be 0: no refinement)")
+    if FLAGS.k_refine and FLAGS.refine_step > FLAGS.k_refine - k:
+        raise preflight.problem("bad flag value", "--refine_step", f"{FLAGS.refine_step}: larger than the "
+                                f"{FLAGS.k_refine - k} eigenfunctions ZoomOut adds from k={k} to --k_refine")
     need, reason = preflight.basis_need(cfg.model, FLAGS.k_refine)
     preflight.check_vertex_counts([(FLAGS.source, a.n_vertices), (FLAGS.target, b.n_vertices)], need, reason,
                                   hint="use a finer mesh" + (" or a smaller --k_refine" if FLAGS.k_refine else ""))
@@ -160,9 +166,11 @@ def main(argv) -> None:
     if FLAGS.k_refine and not FLAGS.refine_samples:
         na, nb = a.n_vertices, b.n_vertices
         slow = preflight.slow_zoomout_warning([(na, nb), (nb, na), (na, nb), (nb, na), (na, na), (nb, nb)], k,
-                                              FLAGS.k_refine, 1, f"{sa} ({na:,} vertices) and {sb} ({nb:,} vertices)")
+                                              FLAGS.k_refine, FLAGS.refine_step,
+                                              f"{sa} ({na:,} vertices) and {sb} ({nb:,} vertices)")
         if slow:
-            print(f"warning: {slow} (--refine_samples 2000 iterates on samples instead)", file=sys.stderr, flush=True)
+            print(f"warning: {slow} (--refine_samples 2000 --refine_step 5 iterates on samples, 5 eigenfunctions "
+                  "a step, instead)", file=sys.stderr, flush=True)
     if sa != a.name:
         print(f"note: source and target are both named {a.name!r}: writing {sa}.* and {sb}.*", file=sys.stderr)
     # 3. the work
@@ -170,7 +178,7 @@ def main(argv) -> None:
     from dfmjax.refine import RefineConfig
 
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine,
-                      refinement=RefineConfig(n_samples=FLAGS.refine_samples))
+                      refinement=RefineConfig(n_samples=FLAGS.refine_samples, step=FLAGS.refine_step))
     r = matcher.match(a, b)
     out = write_outputs(a, b, r, FLAGS.out_dir, (sa, sb), up_axis=FLAGS.up_axis, ply=FLAGS.ply)
     extra = f" and {len(out['ply'])} coloured PLY meshes" if out["ply"] else ""

@@ -85,25 +85,28 @@ class Matcher:
       model: the network's :class:`~dfmjax.model.ModelConfig`.
       params: its parameters.
       k_refine: ZoomOut's final basis size (paper: 100); 0 disables refinement.
-      zoomout_step: ZoomOut's basis increment (paper: 1).
+      zoomout_step: ZoomOut's basis increment (paper: 1); default: ``refinement``'s
+        ``step`` (1 unless that says otherwise).
       quantum: vertex/point counts are padded up to multiples of this.
       refinement: how the maps are refined (:class:`dfmjax.refine.RefineConfig`; its
-        ``k_end`` and ``step`` are ``k_refine`` and ``zoomout_step``). Default: the
-        paper's ZoomOut on each map. ``Matcher.FAST`` iterates on 2,000 farthest-point
-        samples per shape (see ``benchmarks/results/refine_ablation.md`` for its cost in
-        accuracy and ``matcher.json`` for its speed).
+        ``k_end`` is ``k_refine``, and its ``step`` is ``zoomout_step`` when that is given).
+        Default: the paper's ZoomOut on each map. ``Matcher.FAST`` iterates on 2,000
+        farthest-point samples per shape and adds 5 eigenfunctions a step (14 iterations
+        instead of 70); on the validation split its errors are within 1% of the paper's
+        refinement, the symmetric maps 2% better (``benchmarks/results/refine_ablation.md``,
+        ``sub2000_step5``; speed: ``matcher.json``).
     """
 
-    FAST = RefineConfig(n_samples=2000)
+    FAST = RefineConfig(n_samples=2000, step=5)
 
-    def __init__(self, model: ModelConfig, params, k_refine: int = 100, zoomout_step: int = 1, quantum: int = 512,
-                 use_cache: bool = True, refinement: Optional[RefineConfig] = None):
+    def __init__(self, model: ModelConfig, params, k_refine: int = 100, zoomout_step: Optional[int] = None,
+                 quantum: int = 512, use_cache: bool = True, refinement: Optional[RefineConfig] = None):
         self.model = model
         self.params = params
         self.k_refine = int(k_refine)
-        self.zoomout_step = int(zoomout_step)
-        self.refinement = dataclasses.replace(refinement or RefineConfig(), k_end=max(self.k_refine, 1),
-                                              step=self.zoomout_step)
+        base = refinement or RefineConfig()
+        self.zoomout_step = int(base.step if zoomout_step is None else zoomout_step)
+        self.refinement = dataclasses.replace(base, k_end=max(self.k_refine, 1), step=self.zoomout_step)
         self.quantum = int(quantum)
         self.use_cache = use_cache
         self._mod = model.backbone_module()

@@ -17,6 +17,8 @@ differences are paired. The variants are :class:`dfmjax.refine.RefineConfig` s:
   sym_self_then_direct  symmetric_ab = direct_ab o self_a
   sub2000 / sub1000     iterations on 2000 / 1000 farthest-point samples (speed)
   k150                  ZoomOut to 150 eigenfunctions
+  step5                 5 eigenfunctions added per iteration (14 iterations, not 70)
+  sub2000_step5 / _step2  both speed levers at once (what a faster Matcher.FAST would be)
   bijective             each map refined with its inverse (zoomout_bijective)
 
 The default ``--variants`` are the first five; the variants share every ZoomOut they
@@ -62,6 +64,9 @@ def variants():
         "sub2000": RefineConfig(n_samples=2000),
         "sub1000": RefineConfig(n_samples=1000),
         "k150": RefineConfig(k_end=150),
+        "step5": RefineConfig(step=5),
+        "sub2000_step5": RefineConfig(n_samples=2000, step=5),
+        "sub2000_step2": RefineConfig(n_samples=2000, step=2),
         "bijective": RefineConfig(bijective=True),
     }
 

@@ -296,6 +296,9 @@ CASES = {
     "k_refine_negative": (lambda w: _eval(w, "--k_refine", "-5"), ["--k_refine", "-5"]),
     "k_refine_not_above_k": (lambda w: _match(w, w.a, w.b, "--k_refine", "10"), ["--k_refine", "must exceed 12"]),
     "zoomout_step_0": (lambda w: _eval(w, "--zoomout_step", "0"), ["--zoomout_step", "0"]),
+    "refine_step_0": (lambda w: _match(w, w.a, w.b, "--refine_step", "0"), ["--refine_step", "0"]),
+    "refine_step_above_range": (lambda w: _match(w, w.a, w.b, "--k_refine", "20", "--refine_step", "9"),
+                                ["--refine_step", "9", "8 eigenfunctions"]),
     "up_axis_9": (lambda w: _match(w, w.a, w.b, "--up_axis", "9"), ["--up_axis", "9"]),
     "prepare_k_negative": (lambda w: _prep(w, "--k", "-3"), ["--k", "-3"]),
     "prepare_k_above_vertices": (lambda w: _prep(w, "--k", "1000"), ["synth_000.off", "at least 1000"]),
@@ -327,7 +330,7 @@ CASES = {
 # cases whose check comes before JAX starts (flags and output locations): well under a second
 EARLY = {"out_dir_unwritable", "out_dir_is_a_file", "out_unwritable", "out_is_a_folder", "out_parent_is_a_file",
          "save_maps_is_a_file", "save_maps_unwritable", "max_pairs_negative", "k_refine_negative", "zoomout_step_0",
-         "up_axis_9", "prepare_k_negative", "prepare_workers_0", "prepare_perturb_level_7",
+         "refine_step_0", "up_axis_9", "prepare_k_negative", "prepare_workers_0", "prepare_perturb_level_7",
          "prepare_perturb_kind_unknown", "flag_not_an_integer", "flag_unknown", "flag_enum", "flag_required"}
 
 

@@ -142,3 +142,17 @@ def test_bijective_zoomout_refines_a_map_and_its_inverse(blob):
         zo.zoomout_bijective(C_ab[:, :-1], C_ba, ev_a, ev_b, m_a, m_b, k_end=K_END)
     with pytest.raises(ValueError, match="bijective"):
         RefineConfig(bijective=True, n_samples=100)
+
+
+def test_matcher_keeps_its_refinements_step_unless_told_otherwise():
+    """Matcher.FAST's 5 eigenfunctions a step reach ZoomOut (an explicit zoomout_step wins;
+    the default refinement is the paper's step 1); k_refine always sets the final size."""
+    from dfmjax.inference import Matcher
+    from dfmjax.model import ModelConfig
+
+    model = ModelConfig()
+    fast = Matcher(model, {}, refinement=Matcher.FAST)
+    assert (fast.refinement.step, fast.refinement.n_samples, fast.zoomout_step) == (5, 2000, 5)
+    assert Matcher(model, {}, refinement=Matcher.FAST, zoomout_step=2).refinement.step == 2
+    plain = Matcher(model, {}, k_refine=80)
+    assert (plain.refinement.step, plain.refinement.k_end, plain.refinement.n_samples) == (1, 80, 0)
