@@ -9,7 +9,9 @@ process so that the machine's load hits both alike:
 * ``supervised_b4``: ``experiments/configs/faust_cpu.py`` (DiffusionNet CPU preset, xyz input,
   4 pairs a step, augmentation on) on 8 FAUST_r training shapes (tr_reg_000-007);
 * ``unsupervised_b1``: a test-time adaptation step (:func:`dfmjax.adapt.adapt_train_config`:
-  the unsupervised loss, 1 pair a step) of the shipped ``faust_wks`` model on tr_reg_080/081.
+  the unsupervised loss, 1 pair a step) of the shipped ``faust_wks`` model on tr_reg_080/081;
+* ``kpconv_paper_b4`` (only with ``--cases``): ``experiments/configs/faust_paper.py`` (KPConv,
+  the paper's preset, 4 pairs a step) on the same 8 shapes.
 
 Steps are timed after their compilation (median of ``--steps``). Pre-processing comes from
 the cache and is not timed. Writes ``benchmarks/results/pair_map.json``
@@ -65,6 +67,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data_root", default=os.path.join(REPO, "..", "shared", "data", "FAUST_r"))
     ap.add_argument("--steps", type=int, default=6)
+    ap.add_argument("--rounds", type=int, default=2, help="alternations of the two forms")
+    ap.add_argument("--cases", default="supervised_b4,unsupervised_b1",
+                    help="supervised_b4, unsupervised_b1, kpconv_paper_b4")
     ap.add_argument("--out", default=os.path.join(REPO, "benchmarks", "results", "pair_map.json"))
     args = ap.parse_args()
 
@@ -82,21 +87,31 @@ def main():
 
     ds = ShapeDataset(args.data_root)
     cases = {}
+    chosen = args.cases.split(",")
+    unknown = set(chosen) - {"supervised_b4", "unsupervised_b1", "kpconv_paper_b4"}
+    if unknown:
+        raise SystemExit(f"--cases: unknown {sorted(unknown)}")
 
-    print("supervised_b4 (faust_cpu.py, 8 shapes)", flush=True)
-    cfg = dataclasses.replace(load_config_file(os.path.join(REPO, "experiments", "configs", "faust_cpu.py")),
-                              data_root=args.data_root)
-    bank = build_bank(ds, [f"tr_reg_{i:03d}" for i in range(8)], cfg.model, progress=False)
-    params = init_params(jax.random.PRNGKey(0), cfg.model, {k: v[0] for k, v in bank.records.items()})
-    cases["supervised_b4"] = (cfg, time_steps(cfg, bank, params, args.steps))
+    for name, config in (("supervised_b4", "faust_cpu.py"), ("kpconv_paper_b4", "faust_paper.py")):
+        if name not in chosen:
+            continue
+        print(f"{name} ({config}, 8 shapes)", flush=True)
+        cfg = dataclasses.replace(load_config_file(os.path.join(REPO, "experiments", "configs", config)),
+                                  data_root=args.data_root)
+        bank = build_bank(ds, [f"tr_reg_{i:03d}" for i in range(8)], cfg.model, progress=False)
+        params = init_params(jax.random.PRNGKey(0), cfg.model, {k: v[0] for k, v in bank.records.items()})
+        cases[name] = (cfg, time_steps(cfg, bank, params, args.steps, args.rounds))
 
-    print("unsupervised_b1 (adaptation step of faust_wks, tr_reg_080/081)", flush=True)
-    mcfg_run, params, _ = load_params(os.path.join(REPO, "dfmjax", "pretrained", "faust_wks"))
-    tcfg = adapt_train_config(mcfg_run.model, AdaptConfig())
-    bank = bank_from_meshes([ds.mesh("tr_reg_080"), ds.mesh("tr_reg_081")], tcfg.model, orient_fn=orientation_tensor)
-    cases["unsupervised_b1"] = (tcfg, time_steps(tcfg, bank, params, args.steps))
+    if "unsupervised_b1" in chosen:
+        print("unsupervised_b1 (adaptation step of faust_wks, tr_reg_080/081)", flush=True)
+        mcfg_run, params, _ = load_params(os.path.join(REPO, "dfmjax", "pretrained", "faust_wks"))
+        tcfg = adapt_train_config(mcfg_run.model, AdaptConfig())
+        bank = bank_from_meshes([ds.mesh("tr_reg_080"), ds.mesh("tr_reg_081")], tcfg.model,
+                                orient_fn=orientation_tensor)
+        cases["unsupervised_b1"] = (tcfg, time_steps(tcfg, bank, params, args.steps, args.rounds))
 
-    res = {"info": run_info(), "steps_timed": args.steps, "cases": {}, "speedup_map_over_vmap": {}}
+    res = {"info": run_info(), "steps_timed": args.steps, "rounds": args.rounds, "cases": {},
+           "speedup_map_over_vmap": {}}
     for name, (cfg, (t, c)) in cases.items():
         vm, sq = float(np.median(t[False])), float(np.median(t[True]))
         res["cases"][name] = {"batch_pairs": cfg.batch_pairs, "loss": cfg.loss, "vmap_step_s": round(vm, 4),
