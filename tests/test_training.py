@@ -98,26 +98,10 @@ def test_training_lowers_loss_and_errors(family, cfg, bank, trained):
         assert r1[kind] < 0.3 * r0[kind], (kind, r0[kind], r1[kind])
 
 
-def test_kill_and_resume_is_exact(tmp_path, cfg, bank):
-    short = dataclasses.replace(cfg, steps=12)
-    a, b = str(tmp_path / "a"), str(tmp_path / "b")
-    full, _ = train(short, a, ckpt_every=6, bank=bank, progress=False, log=lambda s: None)
-    train(short, b, ckpt_every=6, stop_at=6, bank=bank, progress=False, log=lambda s: None)  # "killed" after 6
-    resumed, _ = train(short, b, ckpt_every=6, bank=bank, progress=False, log=lambda s: None)
-    for x, y in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(resumed)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    # a different config in the same workdir is refused
-    with pytest.raises(DfmError, match="different config"):
-        train(dataclasses.replace(short, lr=1e-2), b, bank=bank, progress=False, log=lambda s: None)
-
-
-def test_a_run_compiles_its_step_once(tmp_path, cfg, bank, monkeypatch):
-    """No step of a run compiles the step again, fresh or resumed (a compilation of the step
-    costs 15-20 s on a 5k-vertex pair; test_unsupervised checks adaptation from a checkpoint,
-    where it happened). The jitted step's own cache is counted."""
+def test_kill_and_resume_is_exact(tmp_path, cfg, bank, monkeypatch):
     import dfmjax.train as train_mod
 
-    made = []
+    made = []  # every run's jitted step, to count its compilations
 
     def spy(*a, **k):
         made.append(make(*a, **k))
@@ -125,10 +109,19 @@ def test_a_run_compiles_its_step_once(tmp_path, cfg, bank, monkeypatch):
 
     make = train_mod.make_bank_step
     monkeypatch.setattr(train_mod, "make_bank_step", spy)
-    short, wd = dataclasses.replace(cfg, steps=6), str(tmp_path / "run")
-    train(short, wd, ckpt_every=2, stop_at=3, bank=bank, progress=False, log=lambda s: None)
-    train(short, wd, ckpt_every=2, bank=bank, progress=False, log=lambda s: None)  # resumes at step 2
-    assert len(made) == 2 and [f._cache_size() for f in made] == [1, 1], [f._cache_size() for f in made]
+    short = dataclasses.replace(cfg, steps=12)
+    a, b = str(tmp_path / "a"), str(tmp_path / "b")
+    full, _ = train(short, a, ckpt_every=6, bank=bank, progress=False, log=lambda s: None)
+    train(short, b, ckpt_every=6, stop_at=6, bank=bank, progress=False, log=lambda s: None)  # "killed" after 6
+    resumed, _ = train(short, b, ckpt_every=6, bank=bank, progress=False, log=lambda s: None)
+    for x, y in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(resumed)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # no run compiled its step twice, fresh or resumed (a compilation of the step costs 15-20 s
+    # on a 5k-vertex pair; test_unsupervised checks adaptation from a checkpoint, where it happened)
+    assert [f._cache_size() for f in made] == [1, 1, 1]
+    # a different config in the same workdir is refused
+    with pytest.raises(DfmError, match="different config"):
+        train(dataclasses.replace(short, lr=1e-2), b, bank=bank, progress=False, log=lambda s: None)
 
 
 def test_pairs_mapped_one_by_one_or_vmapped_give_the_same_loss(cfg, bank):
