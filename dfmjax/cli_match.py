@@ -153,12 +153,7 @@ def main(argv) -> None:
     a, b = load_mesh(FLAGS.source), load_mesh(FLAGS.target)
     cfg, params, _ = preflight.check_checkpoint(resolve_checkpoint(FLAGS.checkpoint))
     k = cfg.model.k
-    if 0 < FLAGS.k_refine <= k:
-        raise preflight.problem("bad flag value", "--k_refine", f"{FLAGS.k_refine}: ZoomOut refines the model's "
-                                f"k={k} maps up to --k_refine, so it must exceed {k} (or be 0: no refinement)")
-    if FLAGS.k_refine and FLAGS.refine_step > FLAGS.k_refine - k:
-        raise preflight.problem("bad flag value", "--refine_step", f"{FLAGS.refine_step}: larger than the "
-                                f"{FLAGS.k_refine - k} eigenfunctions ZoomOut adds from k={k} to --k_refine")
+    preflight.check_refinement(FLAGS.k_refine, k, FLAGS.refine_step, "--refine_step")
     need, reason = preflight.basis_need(cfg.model, FLAGS.k_refine)
     preflight.check_vertex_counts([(FLAGS.source, a.n_vertices), (FLAGS.target, b.n_vertices)], need, reason,
                                   hint="use a finer mesh" + (" or a smaller --k_refine" if FLAGS.k_refine else ""))

@@ -20,6 +20,7 @@ from dfmjax.errors import DfmError
 __all__ = [
     "problem",
     "check_int",
+    "check_refinement",
     "check_output_file",
     "check_output_dir",
     "basis_need",
@@ -97,6 +98,17 @@ def check_output_dir(path: Optional[str], flag: str) -> None:
     if os.path.lexists(p) and not os.path.isdir(p):
         raise problem("output folder is a file", flag, f"{path} exists and is not a directory")
     _check_creatable_dir(p, flag, path)
+
+
+def check_refinement(k_refine: int, k: int, step: int, step_flag: str) -> None:
+    """ZoomOut's flags against the model's map size ``k``: ``--k_refine`` is 0 (no refinement)
+    or above ``k``, and the step (flag ``step_flag``) fits in the ``k_refine - k`` added."""
+    if 0 < k_refine <= k:
+        raise problem("bad flag value", "--k_refine", f"{k_refine}: ZoomOut refines the model's k={k} maps up to "
+                      f"--k_refine, so it must exceed {k} (or be 0: no refinement)")
+    if k_refine and step > k_refine - k:
+        raise problem("bad flag value", step_flag, f"{step}: larger than the {k_refine - k} eigenfunctions ZoomOut "
+                      f"adds from k={k} to --k_refine {k_refine}")
 
 
 # ---- meshes against the model ---------------------------------------------------------------

@@ -15,8 +15,8 @@ device the pairs of a step are mapped with :func:`jax.lax.map` (one pair after t
 other, each with plain matrix products), not :func:`jax.vmap`: on XLA's CPU backend the
 batched products of a vmapped network made the same work 1.3x (1 pair) to 1.4x (4 pairs)
 slower (the CPU preset's loss and gradient on two 5k-vertex FAUST_r shapes: 436 against
-339 ms, 2.34 against 1.65 s; ``benchmarks/results/train_speed.json`` has the end-to-end
-step). A step sharded over a device mesh keeps ``vmap``, which the partitioner splits over
+339 ms, 2.34 against 1.65 s; ``benchmarks/results/pair_map.json`` times whole steps both
+ways). A step sharded over a device mesh keeps ``vmap``, which the partitioner splits over
 the devices.
 
 Faults: every step reports whether its loss and gradients are finite; a non-finite
@@ -272,10 +272,11 @@ def device_bank(bank: ShapeBank, cfg: TrainConfig, mesh=None) -> Dict[str, Any]:
 def commit_state(tree):
     """``tree`` committed to this process's first device, as the jitted step's outputs are.
 
-    A freshly initialised optimiser state holds uncommitted scalars (Adam's step count);
-    the step's outputs are committed. Without this, step 2 of every run saw arguments
-    placed differently from step 1 and compiled the whole step a second time (15-20 s for
-    a 5k-vertex pair on 2 CPU cores)."""
+    A freshly initialised optimiser state holds uncommitted scalars (Adam's step counts).
+    Next to committed parameters (restored from a checkpoint, as in test-time adaptation)
+    the step's outputs are committed, so step 2 saw arguments placed differently from step 1
+    and compiled the whole step a second time (15-20 s for a 5k-vertex pair on 2 CPU
+    cores). Committing the state up front makes every step see the same placement."""
     return jax.device_put(tree, jax.local_devices()[0])
 
 

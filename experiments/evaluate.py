@@ -118,12 +118,7 @@ def main(argv):
 
     cfg, params, step = preflight.check_checkpoint(FLAGS.checkpoint)
     k = cfg.model.k
-    if 0 < FLAGS.k_refine <= k:
-        raise preflight.problem("bad flag value", "--k_refine", f"{FLAGS.k_refine}: ZoomOut refines the model's "
-                                f"k={k} maps up to --k_refine, so it must exceed {k} (or be 0: no refinement)")
-    if FLAGS.k_refine and FLAGS.zoomout_step > FLAGS.k_refine - k:
-        raise preflight.problem("bad flag value", "--zoomout_step", f"{FLAGS.zoomout_step}: larger than the "
-                                f"whole refinement {k}->{FLAGS.k_refine}")
+    preflight.check_refinement(FLAGS.k_refine, k, FLAGS.zoomout_step, "--zoomout_step")
     need, reason = preflight.basis_need(cfg.model, FLAGS.k_refine)
     names = sorted({n for p in pairs for n in p})
     preflight.check_vertex_counts([(ds.mesh_path(n), ds.mesh(n).n_vertices) for n in names], need, reason,
