@@ -13,10 +13,9 @@ the jit-compiled step (:func:`make_bank_step`) receives only the step's ``(B, 2)
 pair indices and gathers the records itself; the step compiles once per run. On one
 device the pairs of a step are mapped with :func:`jax.lax.map` (one pair after the
 other, each with plain matrix products), not :func:`jax.vmap`: on XLA's CPU backend the
-batched products of a vmapped network made the same work 1.3x (1 pair) to 1.4x (4 pairs)
-slower (the CPU preset's loss and gradient on two 5k-vertex FAUST_r shapes: 436 against
-339 ms, 2.34 against 1.65 s; ``benchmarks/results/pair_map.json`` times whole steps both
-ways). A step sharded over a device mesh keeps ``vmap``, which the partitioner splits over
+batched products of a vmapped network make the same step 1.28x (faust_cpu, 4 pairs) to
+1.37x (an adaptation step, 1 pair) slower (``benchmarks/bench_pair_map.py``,
+``benchmarks/results/pair_map.json``). A step sharded over a device mesh keeps ``vmap``, which the partitioner splits over
 the devices.
 
 Faults: every step reports whether its loss and gradients are finite; a non-finite
