@@ -26,12 +26,15 @@ RES = os.path.join(REPO, "benchmarks", "results")
 RUNS = os.path.join(REPO, "benchmarks", "runs")
 KINDS = ("direct", "symmetric", "self_symmetry")
 
-# run -> what it varies (all: DiffusionNet CPU preset on WKS, k = 30, lambda = 1e-3, fit split 000-069)
+# run -> what it varies (all: DiffusionNet CPU preset on WKS, k = 30, lambda = 1e-3 unless the row says
+# otherwise, fit split 000-069)
 TRAINING_ROWS = {
     "faust_wks": "supervised, two independent branches (the paper's network)",
     "faust_wks_mirror": "supervised, mirror-tied second branch",
     "faust_unsup_mirror": "no labels, mirror-tied second branch",
     "faust_unsup": "no labels, two independent branches",
+    "faust_wks_lam1e-4": "faust_wks with the regulariser's weight lambda = 1e-4 (run to step 500)",
+    "faust_wks_lam1e-2": "faust_wks with the regulariser's weight lambda = 1e-2 (run to step 500)",
 }
 COMMON_STEP = 500
 
@@ -65,7 +68,8 @@ def main():
                "larger_presets": "DiffusionNet 'paper' / KPConv presets: not trained here (CPU time)",
                "input_xyz_vs_wks": "the xyz model (benchmarks/checkpoints/faust) was trained on 000-079, "
                                    "which holds the validation shapes: it has no validation figure to compare",
-               "lambda": "the regulariser's scale: not ablated (one training per value)",
+               "lambda_full_schedule": "lambda = 1e-4 and 1e-2 were run to step 500 of the 2,000-step "
+                                       "schedule only (CPU time); the comparison is at step 500",
            },
            "command": "python benchmarks/report_ablation_faust.py"}
     lines = ["# FAUST_r ablation on the validation split (issue 14)", "",
