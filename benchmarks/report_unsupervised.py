@@ -5,8 +5,9 @@
 Reads, without running anything:
 * the per-set records of ``experiments/generalisation.py`` under
   ``benchmarks/results/generalisation/<row>/<set>.json`` for the unsupervised model
-  (row ``unsup``) and the test-time-adapted rows (``<model>+tta<steps>``) beside the same
-  model without adaptation (``<model>``);
+  (row ``unsup``) and the test-time rows (``<model>+tta<steps>``: adaptation;
+  ``<model>+align``: the rotation search; ``<model>+align+tta<steps>``: both) beside the
+  same model as it is (``<model>``);
 * ``benchmarks/results/adapt.json`` (``benchmarks/bench_adapt.py``) for the timing;
 * the training histories of the runs (``benchmarks/runs/<run>/history.jsonl``) for steps and
   wall time.
@@ -151,8 +152,10 @@ def main():
                                       f"--workdir benchmarks/runs/{run}; python experiments/generalisation.py "
                                       f"--models {gen_row}=<its FAUST_r run> --horse_models "
                                       f"{gen_row}={rec['checkpoint']} --sets horse15")
-    for row in sorted(d for d in os.listdir(GEN) if "+tta" in d) if os.path.isdir(GEN) else []:
-        base = row.split("+tta")[0]
+    # test-time rows: <model>+tta<steps> (adaptation), <model>+align (rotation search), <model>+align+tta<steps>;
+    # each beside the model as it is
+    for row in sorted(d for d in os.listdir(GEN) if "+tta" in d or "+align" in d) if os.path.isdir(GEN) else []:
+        base = row.split("+")[0]
         for f in sorted(os.listdir(os.path.join(GEN, row))):
             if not f.endswith(".json"):
                 continue
@@ -161,9 +164,12 @@ def main():
             rows[f"{row}_{s}"] = dict({k: r["cell"][k] for k in KEYS}, used_ground_truth=False, set=s,
                                       model=base, checkpoint=r["checkpoint"], adapt=r.get("adapt"),
                                       adapt_wall_s=(r.get("adapt_info") or {}).get("wall_s"),
+                                      align=r.get("align"), align_wall_s=(r.get("align_info") or {}).get("wall_s"),
                                       without_adaptation={k: b["cell"][k] for k in KEYS} if b else None,
                                       command=f"python experiments/generalisation.py --models {base}="
-                                              f"{r['checkpoint']} --sets {s} --adapt_steps {r['adapt']['steps']}")
+                                              f"{r['checkpoint']} --sets {s}"
+                                              + (f" --align_to {r['align']['reference']}" if r.get("align") else "")
+                                              + (f" --adapt_steps {r['adapt']['steps']}" if r.get("adapt") else ""))
     timing = json.load(open(os.path.join(RES, "adapt.json"))) if os.path.isfile(os.path.join(RES, "adapt.json")) else {}
     doc = {"rows": rows, "adapt_200_steps_s": timing.get("adapt_200_steps_s"), "adapt_timing": timing or None,
            "targets": {"faust_unsupervised": TARGETS, "adapt_200_steps_s": 120.0},

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Dict, NamedTuple, Optional, Sequence, Tuple
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -223,13 +223,30 @@ class Matcher:
                                   progress=progress, use_cache=self.use_cache)
         return new
 
+    def aligned(self, meshes: Sequence[Mesh], reference: Mesh, config=None) -> Tuple[List[Mesh], list]:
+        """``meshes`` rotated into ``reference``'s frame by the test-time rotation search
+        (:mod:`dfmjax.alignment`; xyz models only, no ground truth): ``(rotated meshes,
+        alignments)``. ``reference``: a shape posed like the training set; ``config``: an
+        :class:`dfmjax.alignment.AlignConfig`. Vertex order is kept, so point maps between
+        the rotated meshes are point maps between the given ones."""
+        from dfmjax.alignment import AlignConfig, align_meshes, rotate_mesh
+
+        meshes = [orient_mesh(m) for m in meshes]
+        found = align_meshes(self.model, self.params, meshes, orient_mesh(reference), config or AlignConfig(),
+                             use_cache=self.use_cache)
+        return [rotate_mesh(m, a.rotation) for m, a in zip(meshes, found)], found
+
     def match(self, mesh_a: Mesh, mesh_b: Mesh, which: Sequence[str] = POINT_MAPS, refine: bool = True,
-              adapt=None) -> MatchResult:
+              adapt=None, align_to: Optional[Mesh] = None) -> MatchResult:
         """Match two meshes: six functional maps and the point maps (raw and refined).
 
+        ``align_to``: a mesh posed like the training set; both meshes are first rotated into
+        its frame (:meth:`aligned`; for xyz models brought shapes in any rotation).
         ``adapt``: ``None`` (the weights as loaded), or steps / an
         :class:`dfmjax.adapt.AdaptConfig` of test-time adaptation on this pair first
         (:meth:`adapted`; the matcher's own weights are not changed)."""
+        if align_to is not None:
+            mesh_a, mesh_b = self.aligned([mesh_a, mesh_b], align_to)[0]
         if adapt:
             return self.adapted([mesh_a, mesh_b], adapt).match(mesh_a, mesh_b, which, refine)
         return self.match_prepared(self.prepare(mesh_a), self.prepare(mesh_b), which, refine)

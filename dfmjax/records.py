@@ -26,7 +26,7 @@ import numpy as np
 
 from dfmjax.cache import atomic_save_npz, load_npz
 
-__all__ = ["PairRecords", "settings_digest"]
+__all__ = ["PairRecords", "settings_digest", "reusable_record"]
 
 # rec[stage][kind] = (per-landmark errors, point map or None)
 Record = Dict[str, Dict[str, Tuple[np.ndarray, Optional[np.ndarray]]]]
@@ -43,6 +43,16 @@ def settings_digest(params, **settings) -> str:
         h.update(a.tobytes())
     h.update(json.dumps(settings, sort_keys=True, default=str).encode())
     return h.hexdigest()[:32]
+
+
+def reusable_record(path: str, key: Dict) -> Optional[Dict]:
+    """The JSON record at ``path`` when every entry of ``key`` (code key, checkpoint, settings)
+    equals the record's own; else None (missing, or made by other code or settings)."""
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        old = json.load(f)
+    return old if all(old.get(k) == v for k, v in key.items()) else None
 
 
 class PairRecords:

@@ -50,6 +50,11 @@ flags.DEFINE_string("shipped_checkpoint", "", "Path of the shipped copy of that 
 flags.DEFINE_integer("adapt_steps", 0, "Test-time adaptation: fine-tune each model on each set's shapes (no ground "
                      "truth) for this many steps before scoring; rows are named <model>+tta<steps> (0: off).")
 flags.DEFINE_float("adapt_lr", 1e-4, "Learning rate of the test-time adaptation.")
+flags.DEFINE_string("align_to", "", "Test-time rotation search (dfmjax.alignment, xyz models): rotate every shape "
+                    "of a set's pairs into this reference mesh's frame (a shape posed like the training set) before "
+                    "any adaptation and scoring; rows are named <model>+align[+tta<steps>] (empty: off).")
+flags.DEFINE_list("align_rounds", None, "Local rounds of the rotation search, in degrees (default: AlignConfig's; "
+                  "'none': the global round only).")
 flags.DEFINE_bool("render_only", False, "Only re-render the table from the committed records.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
 flags.DEFINE_bool("progress", True, "Progress bars.")
@@ -83,33 +88,41 @@ def _score(name, ckpt, s, matcher_of, code):
     from dfmjax.datasets import ShapeDataset, landmark_subset
     from dfmjax.evaluation import evaluate
     from dfmjax.generalisation import RIGID_SETS, canonical, cell, set_pairs
-    from dfmjax.records import PairRecords
+    from dfmjax.records import PairRecords, reusable_record
 
     path = os.path.join(FLAGS.records, name, f"{s}.json")
     root, pairs_file = _set_root(s)
     ds = ShapeDataset(root)
     pairs = set_pairs(s, ds, FLAGS.subset, pairs_file)
     matcher, step = matcher_of(ckpt)
+    acfg_align = _align_config()
+    if acfg_align is not None:
+        name = f"{name}+align"
     if FLAGS.adapt_steps:
         name = f"{name}+tta{FLAGS.adapt_steps}"
-        path = os.path.join(FLAGS.records, name, f"{s}.json")
+    path = os.path.join(FLAGS.records, name, f"{s}.json")
     key = {"code_key": code, "checkpoint": os.path.relpath(os.path.abspath(ckpt)), "checkpoint_step": step,
            "pairs": [list(p) for p in pairs], "n_landmarks": FLAGS.n_landmarks, "landmark_seed": 0,
            "k_refine": FLAGS.k_refine, "root": os.path.relpath(os.path.abspath(root)),
            "adapt": {"steps": FLAGS.adapt_steps, "lr": FLAGS.adapt_lr} if FLAGS.adapt_steps else None}
-    if os.path.isfile(path):
-        with open(path) as f:
-            old = json.load(f)
-        if all(old.get(k) == v for k, v in key.items()):
-            print(f"[{name} / {s}] reusing {path}", file=sys.stderr)
-            return old
+    if acfg_align is not None:  # absent otherwise, so the records made before the flag keep their keys
+        key["align"] = {"reference": os.path.relpath(os.path.abspath(FLAGS.align_to)),
+                        "rounds_deg": list(acfg_align.rounds_deg), "seed": acfg_align.seed}
+    old = reusable_record(path, key)
+    if old is not None:
+        print(f"[{name} / {s}] reusing {path}", file=sys.stderr)
+        return old
     n_rows = len(ds.landmarks(pairs[0][0]))
     rows = landmark_subset(n_rows, FLAGS.n_landmarks, seed=0) if FLAGS.n_landmarks else None
     targets = sorted({b for _, b in pairs})
-    geo_mesh = (lambda n: ds.mesh(canonical(n))) if s in RIGID_SETS else None  # noqa: E731
+    stored = ds  # geodesics come from the meshes as stored (a rotation changes none of them)
+    geo_mesh = ((lambda n: stored.mesh(canonical(n))) if s in RIGID_SETS  # noqa: E731
+                else stored.mesh if acfg_align is not None else None)
     t0 = time.time()
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    adapt_info = None
+    adapt_info = align_info = None
+    if acfg_align is not None:  # no correspondence file is read; stress.json only for the angle diagnostic
+        ds, align_info = _aligned(ds, pairs, matcher, acfg_align, root)
     if FLAGS.adapt_steps:  # on the meshes of the set's pairs; no correspondence file is read
         import copy
 
@@ -132,6 +145,7 @@ def _score(name, ckpt, s, matcher_of, code):
                    self_shapes=targets)
     res.pop("_landmark_errors", None)
     rec = dict(key, set=s, model=name, wall_s=round(time.time() - t0, 1), cell=cell(res), adapt_info=adapt_info,
+               align_info=align_info,
                raw=res.get("raw"), zoomout=res.get("zoomout"), geodesics="exact (MMP), truncated rows + full fallback",
                time=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
     from dfmjax.cache import atomic_write_text
@@ -143,6 +157,46 @@ def _score(name, ckpt, s, matcher_of, code):
           f"ZoomOut direct {c['direct_zoomout']:.2f} / symmetric {c['symmetric_zoomout']:.2f} / "
           f"self {c['self_symmetry_zoomout']:.2f}", file=sys.stderr, flush=True)
     return rec
+
+
+def _align_config():
+    """The rotation search's config (None without ``--align_to``)."""
+    if not FLAGS.align_to:
+        return None
+    from dfmjax.alignment import AlignConfig
+
+    if FLAGS.align_rounds is None:
+        return AlignConfig()
+    rounds = () if FLAGS.align_rounds == ["none"] else tuple(float(r) for r in FLAGS.align_rounds)
+    return AlignConfig(rounds_deg=rounds)
+
+
+def _aligned(ds, pairs, matcher, acfg, root):
+    """``ds`` with every shape of ``pairs`` rotated into ``--align_to``'s frame, and the search's record
+    (rotations, losses, wall time; the angle to the inverse of the stress rotation, where the set's
+    ``stress.json`` records one, as a diagnostic)."""
+    import numpy as np
+
+    from dfmjax.alignment import RotatedDataset, align_meshes
+    from dfmjax.mesh import load_mesh
+
+    t0 = time.time()
+    shapes = sorted({n for p in pairs for n in p})
+    found = align_meshes(matcher.model, matcher.params, [ds.mesh(n) for n in shapes], load_mesh(FLAGS.align_to),
+                         acfg, progress=FLAGS.progress)
+    rots = {n: a.rotation for n, a in zip(shapes, found)}
+    truth = {}
+    manifest = os.path.join(root, "stress.json")
+    if os.path.isfile(manifest):
+        with open(manifest) as f:
+            truth = {d["name"]: np.asarray(d["rotation"]).T for d in json.load(f)["shapes"] if "rotation" in d}
+    angle = lambda r, t: float(np.degrees(np.arccos(np.clip((np.trace(r @ t.T) - 1) / 2, -1, 1))))  # noqa: E731
+    info = {"shapes": shapes, "wall_s": round(time.time() - t0, 1), "used_ground_truth": False,
+            "rotations": {n: r.tolist() for n, r in rots.items()},
+            "loss": {n: a.loss for n, a in zip(shapes, found)},
+            "loss_identity": {n: a.loss_identity for n, a in zip(shapes, found)},
+            "angle_to_stress_inverse_deg": {n: angle(rots[n], truth.get(n, np.eye(3))) for n in shapes}}
+    return RotatedDataset(ds, rots), info
 
 
 def _from_robustness(path):
@@ -208,7 +262,20 @@ def main(argv):
             from dfmjax import preflight
 
             raise preflight.problem("bad flag value", "--sets", f"{s!r}: choose from {', '.join(SETS)}")
-    code = code_key(modules=["evaluation", "inference", "generalisation"])  # the code that makes a record
+    if FLAGS.align_to:
+        from dfmjax import preflight
+        from dfmjax.errors import DfmError
+        from dfmjax.mesh import load_mesh
+
+        if not os.path.isfile(FLAGS.align_to):
+            raise preflight.problem("file not found", FLAGS.align_to, "--align_to names no mesh file")
+        load_mesh(FLAGS.align_to)  # a broken reference is one clear error before any work
+        try:
+            _align_config()
+        except (ValueError, DfmError) as e:
+            raise preflight.problem("bad flag value", "--align_rounds", f"{FLAGS.align_rounds}: {e}")
+    # the code that makes a record
+    code = code_key(modules=["evaluation", "inference", "generalisation"] + (["alignment"] if FLAGS.align_to else []))
     cache = {}
 
     def matcher_of(ckpt):

@@ -252,6 +252,10 @@ def _train(w, *extra):
                          "--data_root", w.fam, "--workdir", "OUT/run", *extra])
 
 
+def _gen(w, *extra):
+    return ("generalisation.py", ["--records", "OUT/records", "--out", "OUT/table", *extra])
+
+
 def _prep(w, *extra, root=None):
     return ("prepare.py", ["--data_root", root or w.fam, *extra])
 
@@ -310,6 +314,11 @@ CASES = {
     "eval_mesh_too_small": (lambda w: _eval(w, root=w.ds_small), ["a.off", "42 vertices", "at least 100"]),
     "flag_not_an_integer": (lambda w: _match(w, w.a, w.b, "--k_refine", "abc"), ["--k_refine", "abc"]),
     "flag_unknown": (lambda w: _eval(w, "--no_such_flag", "1"), ["no_such_flag"]),
+    "align_to_missing": (lambda w: _gen(w, "--align_to", os.path.join(w.base, "nope.off")), ["nope.off", "--align_to"]),
+    "align_to_nan_mesh": (lambda w: _gen(w, "--align_to", w.mesh["nan"]), ["nan.off", "NaN"]),
+    "align_rounds_not_numbers": (lambda w: _gen(w, "--align_to", w.a, "--align_rounds", "abc"), ["--align_rounds", "abc"]),
+    "align_ablation_variant_unknown": (lambda w: ("align_ablation.py", ["--variants", "bogus", "--out", "OUT/a"]),
+                                       ["--variants", "bogus"]),
     # -- cases handled before the issue (kept as they were) ------------------------------
     "mesh_empty": (lambda w: _match(w, w.mesh["empty"], w.b), ["empty.off", "empty"]),
     "mesh_garbage": (lambda w: _match(w, w.mesh["garbage"], w.b), ["garbage.off", "cannot be read"]),
@@ -331,7 +340,8 @@ CASES = {
 EARLY = {"out_dir_unwritable", "out_dir_is_a_file", "out_unwritable", "out_is_a_folder", "out_parent_is_a_file",
          "save_maps_is_a_file", "save_maps_unwritable", "max_pairs_negative", "k_refine_negative", "zoomout_step_0",
          "refine_step_0", "up_axis_9", "prepare_k_negative", "prepare_workers_0", "prepare_perturb_level_7",
-         "prepare_perturb_kind_unknown", "flag_not_an_integer", "flag_unknown", "flag_enum", "flag_required"}
+         "prepare_perturb_kind_unknown", "flag_not_an_integer", "flag_unknown", "flag_enum", "flag_required",
+         "align_ablation_variant_unknown"}
 
 
 @pytest.fixture(scope="module")

@@ -58,3 +58,20 @@ def test_code_key_follows_the_import_closure(toy_package):
     assert key() != k0
     os.remove(toy_package / "other.py")
     assert len(key()) == 16
+
+
+def test_a_record_is_reused_only_with_the_same_key(tmp_path):
+    import json
+
+    from dfmjax.records import reusable_record
+
+    path = str(tmp_path / "rec.json")
+    key = {"code_key": "abc", "pairs": [["a", "b"]], "align": {"rounds_deg": [20.0]}}
+    assert reusable_record(path, key) is None  # nothing written yet
+    with open(path, "w") as f:
+        json.dump(dict(key, cell={"direct_raw": 3.0}), f)
+    assert reusable_record(path, key)["cell"] == {"direct_raw": 3.0}
+    assert reusable_record(path, dict(key, code_key="abd")) is None  # other code
+    assert reusable_record(path, dict(key, align={"rounds_deg": []})) is None  # other settings
+    assert reusable_record(path, dict(key, adapt=None)) is not None  # a key absent from both is equal
+    assert reusable_record(path, dict(key, adapt={"steps": 200})) is None
