@@ -184,7 +184,10 @@ def main():
               f"(records: `{FULL_UNSUP}`; the supervised column: the WKS model on the same pairs, `{FULL_SUP}`). "
               "The other rows: 500 fixed template rows, on the 20-pair cycle subset of the test split "
               "(dfmjax.generalisation) or the horse15 pairs. Nothing below read a correspondence file except "
-              "the scoring.", "",
+              "the scoring. Test-time rows: `+tta<steps>` adapts the weights on the set's shapes "
+              "(dfmjax.adapt); `+align` first rotates every shape of the set's pairs into a training shape's "
+              "frame by the model's own unsupervised loss (dfmjax.alignment; settings chosen on rotated "
+              "validation shapes, `alignment_val.md`); the last column is then the model as it is.", "",
               "| row | pairs | direct raw | direct + ZO | symmetric + ZO | self-symmetry + ZO | without adaptation, or supervised on the same pairs (raw · ZO d/s/self) |",
               "|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
