@@ -54,8 +54,15 @@ def _run(script, *args, cache_dir, timeout=300, **env):
     return p.returncode, p.stdout, p.stderr, time.time() - t0
 
 
+# XLA's notice on loading an executable from the persistent compilation cache. The suite shares
+# one such cache with its subprocesses (conftest.py), and on a loaded machine more compilations
+# pass its minimum compile time and get cached, so a case that compiles something before its
+# check may print this line; a user's run has no such cache unless they set one up.
+_XLA_CACHE_NOTICE = "PjRt-IFRT does not track XLA executable versions"
+
+
 def _one_error_line(err):
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    lines = [ln for ln in err.splitlines() if ln.strip() and _XLA_CACHE_NOTICE not in ln]
     assert "Traceback" not in err, err
     assert len(lines) == 1, err
     assert lines[0].startswith("error: "), lines[0]
