@@ -48,7 +48,7 @@ from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh
 
 __all__ = ["AlignConfig", "Alignment", "signed_permutations", "principal_frame", "global_candidates",
-           "local_candidates", "rotate_mesh", "search_rotation", "align_meshes", "RotatedDataset"]
+           "local_candidates", "rotation_angle_deg", "rotate_mesh", "search_rotation", "align_meshes", "RotatedDataset"]
 
 N_CANDIDATES = 25  # candidates per round: 24 + the identity (global) or the best so far (local)
 
@@ -148,6 +148,12 @@ def local_candidates(rotation: np.ndarray, radius_deg: float, rng: np.random.Gen
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     w = d * np.radians(radius_deg) * rng.uniform(size=(N_CANDIDATES - 1, 1))
     return np.concatenate([rotation[None], _exp_so3(w) @ rotation])
+
+
+def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle, in degrees, of the rotation ``a b^T`` between two ``(3, 3)`` rotations."""
+    c = (np.trace(np.asarray(a) @ np.asarray(b).T) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 def rotate_mesh(mesh: Mesh, rotation: np.ndarray) -> Mesh:

@@ -47,17 +47,10 @@ flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
 flags.DEFINE_bool("progress", True, "Progress bars.")
 
 
-def _angle_deg(r_found, r_true):
-    import numpy as np
-
-    c = (np.trace(np.asarray(r_found) @ np.asarray(r_true).T) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
 def _run_variant(variant, matcher, ds, pairs, reference, oracle, rows, code, step):
     import numpy as np
 
-    from dfmjax.alignment import AlignConfig, RotatedDataset, align_meshes
+    from dfmjax.alignment import AlignConfig, RotatedDataset, align_meshes, rotation_angle_deg
     from dfmjax.cache import atomic_write_text
     from dfmjax.evaluation import evaluate
     from dfmjax.generalisation import canonical
@@ -88,7 +81,7 @@ def _run_variant(variant, matcher, ds, pairs, reference, oracle, rows, code, ste
         found = {n: {"loss": a.loss, "loss_identity": a.loss_identity, "losses": [round(x, 5) for x in a.losses]}
                  for n, a in zip(shapes, res)}
     align_s = time.time() - t0
-    angles = {n: _angle_deg(rots[n], oracle[n]) for n in shapes}
+    angles = {n: rotation_angle_deg(rots[n], oracle[n]) for n in shapes}
     os.makedirs(os.path.dirname(path), exist_ok=True)
     res = evaluate(matcher, RotatedDataset(ds, rots), pairs, refine=FLAGS.refine, progress=FLAGS.progress,
                    records_dir=path + ".partial", landmark_rows=rows, geodesic_cutoff=0.0,

@@ -177,7 +177,7 @@ def _aligned(ds, pairs, matcher, acfg, root):
     ``stress.json`` records one, as a diagnostic)."""
     import numpy as np
 
-    from dfmjax.alignment import RotatedDataset, align_meshes
+    from dfmjax.alignment import RotatedDataset, align_meshes, rotation_angle_deg
     from dfmjax.mesh import load_mesh
 
     t0 = time.time()
@@ -190,12 +190,11 @@ def _aligned(ds, pairs, matcher, acfg, root):
     if os.path.isfile(manifest):
         with open(manifest) as f:
             truth = {d["name"]: np.asarray(d["rotation"]).T for d in json.load(f)["shapes"] if "rotation" in d}
-    angle = lambda r, t: float(np.degrees(np.arccos(np.clip((np.trace(r @ t.T) - 1) / 2, -1, 1))))  # noqa: E731
     info = {"shapes": shapes, "wall_s": round(time.time() - t0, 1), "used_ground_truth": False,
             "rotations": {n: r.tolist() for n, r in rots.items()},
             "loss": {n: a.loss for n, a in zip(shapes, found)},
             "loss_identity": {n: a.loss_identity for n, a in zip(shapes, found)},
-            "angle_to_stress_inverse_deg": {n: angle(rots[n], truth.get(n, np.eye(3))) for n in shapes}}
+            "angle_to_stress_inverse_deg": {n: rotation_angle_deg(rots[n], truth.get(n, np.eye(3))) for n in shapes}}
     return RotatedDataset(ds, rots), info
 
 

@@ -17,6 +17,7 @@ from dfmjax.alignment import (
     align_meshes,
     global_candidates,
     rotate_mesh,
+    rotation_angle_deg,
     search_rotation,
     signed_permutations,
 )
@@ -43,6 +44,13 @@ def test_signed_permutations_are_the_24_rotations_of_the_cube():
     assert np.allclose(np.linalg.det(p), 1.0)
     assert np.allclose(np.einsum("cij,ckj->cik", p, p), np.eye(3))
     assert len({tuple(x.ravel()) for x in p}) == 24
+
+
+def test_rotation_angle_is_the_angle_between_two_rotations():
+    for seed in range(4):
+        a, b = Rotation.random(random_state=seed).as_matrix(), Rotation.random(random_state=seed + 10).as_matrix()
+        assert rotation_angle_deg(a, b) == pytest.approx(_angle(a, b), abs=1e-6)
+    assert rotation_angle_deg(a, a) == pytest.approx(0.0, abs=1e-4)
 
 
 def test_global_candidates_hold_the_inverse_of_any_rotation():
