@@ -90,3 +90,19 @@ def fresh_cache(tmp_path):
         yield str(path)
     finally:
         cache.set_cache_dir(previous)
+
+
+# Files that take a minute or more of one worker (quiet 2-core machine, --durations of a
+# clean-clone CI run), heaviest first. pytest-xdist's --dist loadfile hands whole files to
+# the two workers in collection order, so running these first (longest-processing-time
+# order) leaves only short files for the end and the workers finish together; every other
+# file keeps its alphabetical place after them.
+HEAVY_FIRST = (
+    "test_faults.py", "test_training_parts.py", "test_training.py", "test_kpconv.py", "test_unsupervised.py",
+    "test_distributed.py", "test_alignment.py", "test_pretrained.py", "test_datasets.py", "test_diffusionnet.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))  # stable
