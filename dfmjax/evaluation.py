@@ -40,7 +40,10 @@ def _refinement_key(matcher) -> Dict:
     rc = getattr(matcher, "refinement", None)
     if rc is None or rc == RefineConfig(k_end=rc.k_end, step=rc.step):
         return {}
-    return {"refinement": dataclasses.asdict(rc)}
+    d = dataclasses.asdict(rc)
+    if not d.get("feature_weight"):  # keys written before the field existed stay valid
+        d.pop("feature_weight", None)
+    return {"refinement": d}
 
 
 def evaluate(

@@ -29,7 +29,7 @@ from dfmjax.batching import basis_size, bucket, pad_sizes, preprocess_mesh
 from dfmjax.fmaps import SixMaps, six_fmaps
 from dfmjax.mesh import Mesh
 from dfmjax.orientation import orient_mesh
-from dfmjax.model import ModelConfig, shape_descriptors, shape_record
+from dfmjax.model import ModelConfig, shape_descriptors, shape_features, shape_record
 from dfmjax.pointmaps import p2p_from_fmap
 from dfmjax.refine import P2P_SPEC, RefineConfig, refine_six
 from dfmjax.surface import farthest_point_sample
@@ -114,6 +114,7 @@ class Matcher:
         self._k_basis = basis_size(model, self.k_refine)
         self._desc = jax.jit(functools.partial(shape_descriptors, cfg=model))
         self._pair_jit = {}
+        self._feats = None
 
     @classmethod
     def from_checkpoint(cls, path: str, **kw) -> "Matcher":
@@ -161,13 +162,26 @@ class Matcher:
         rec = jax.tree_util.tree_map(jnp.asarray, shape.record)
         return self._desc(self.params, record=rec)
 
+    def vertex_features(self, shape: PreparedShape):
+        """Per-vertex ``[Feat1, Feat2]``, ``(n_pad, 2 D)`` (zero on padding), for feature-guided
+        refinement (``RefineConfig.feature_weight``)."""
+        if self._feats is None:
+            def feats(params, record, n_pad):
+                f1, f2 = shape_features(params, self.model, record)
+                return jnp.concatenate([f1, f2], axis=1)[:n_pad]
+
+            self._feats = jax.jit(feats, static_argnames=("n_pad",))
+        rec = jax.tree_util.tree_map(jnp.asarray, shape.record)
+        return self._feats(self.params, rec, n_pad=len(shape.mask)) * jnp.asarray(shape.mask)[:, None]
+
     # ---- per pair ---------------------------------------------------------------------------
     def _pair_fn(self, which: Tuple[str, ...], refine: bool):
         key = (which, refine)
         if key not in self._pair_jit:
             k, lam, rcfg = self.model.k, self.model.lam, self.refinement
 
-            def fn(desc_a, desc_b, evals_a, evals_b, evecs_a, evecs_b, mask_a, mask_b, mass_a, mass_b, samp_a, samp_b):
+            def fn(desc_a, desc_b, evals_a, evals_b, evecs_a, evecs_b, mask_a, mask_b, mass_a, mass_b, samp_a, samp_b,
+                   feats_a=None, feats_b=None):
                 maps = six_fmaps(desc_a[0], desc_a[1], desc_b[0], desc_b[1], evals_a[:k], evals_b[:k], lam)
                 ev = {"a": (evecs_a, mask_a, mass_a), "b": (evecs_b, mask_b, mass_b)}
                 raw = {}
@@ -177,8 +191,10 @@ class Matcher:
                     raw[name] = p2p_from_fmap(getattr(maps, field), ev[src][0], ev[tgt][0], mask_a=ev[src][1])
                 refined, refined_ok = {}, {}
                 if refine:
-                    shapes = {"a": {"evecs": evecs_a, "mask": mask_a, "mass": mass_a, "samples": samp_a},
-                              "b": {"evecs": evecs_b, "mask": mask_b, "mass": mass_b, "samples": samp_b}}
+                    shapes = {"a": {"evecs": evecs_a, "mask": mask_a, "mass": mass_a, "samples": samp_a,
+                                    "features": feats_a},
+                              "b": {"evecs": evecs_b, "mask": mask_b, "mass": mass_b, "samples": samp_b,
+                                    "features": feats_b}}
                     refined, C_end = refine_six(maps, shapes, which, rcfg, return_fmaps=True)
                     refined_ok = {name: jnp.isfinite(C).all() for name, C in C_end.items()}
                 return maps, raw, (refined, refined_ok)
@@ -195,8 +211,11 @@ class Matcher:
         desc_a = self.descriptors(a) if desc_a is None else desc_a
         desc_b = self.descriptors(b) if desc_b is None else desc_b
         refine = refine and self.k_refine > self.model.k
+        feats = (self.vertex_features(a), self.vertex_features(b)) if refine and self.refinement.feature_weight \
+            else (None, None)
         maps, raw, (refined, refined_ok) = self._pair_fn(which, refine)(
-            desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask, a.mass, b.mass, a.samples, b.samples
+            desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask, a.mass, b.mass, a.samples, b.samples,
+            *feats
         )
         _check_finite(a.name, b.name, maps, refined_ok)
         n_of = {"a": a.n, "b": b.n}

@@ -19,6 +19,12 @@ an index into y) under a :class:`RefineConfig`:
 * ``bijective``: each map refined together with its inverse
   (:func:`dfmjax.zoomout.zoomout_bijective`: direct_ab with direct_ba, symmetric_ab with
   symmetric_ba, a self map with itself), every point map chosen with both in view.
+* ``feature_weight``: feature-guided ZoomOut (:func:`dfmjax.zoomout.zoomout` with
+  guides): every point-map step also compares the network's per-vertex features
+  ``[Feat1, Feat2]`` of the two shapes, in the pairing the map's functional map was solved
+  with (direct: ``[F1, F2]`` against ``[G1, G2]``; symmetric and self: the target's halves
+  swapped, ``[F2, F1]``), each channel scaled to unit area-weighted mean square and the
+  whole to the spectral embedding's size, times the weight (:func:`feature_guides`).
 
 Which of these helps is measured on the validation split by
 ``experiments/refine_ablation.py`` (``benchmarks/results/refine_ablation.{json,md}``).
@@ -30,11 +36,12 @@ import dataclasses
 from typing import Dict, Mapping, Optional, Sequence
 
 import jax.numpy as jnp
+from jax import lax
 
 from dfmjax.fmaps import SixMaps
 from dfmjax.zoomout import zoomout, zoomout_bijective
 
-__all__ = ["RefineConfig", "SYMMETRIC_MODES", "P2P_SPEC", "refine_six"]
+__all__ = ["RefineConfig", "SYMMETRIC_MODES", "P2P_SPEC", "feature_guides", "refine_six"]
 
 SYMMETRIC_MODES = ("zoomout", "direct_then_self", "self_then_direct")
 
@@ -62,6 +69,8 @@ class RefineConfig:
         them from the refined direct and self maps (see the module docstring).
       n_samples: iterate on this many farthest-point samples per shape (0: every vertex).
       bijective: refine each map with its inverse (not with ``n_samples``).
+      feature_weight: weight of the per-vertex features in ZoomOut's point-map steps (0:
+        plain ZoomOut; > 0 needs ``features`` in :func:`refine_six`'s shapes).
     """
 
     k_end: int = 100
@@ -70,6 +79,7 @@ class RefineConfig:
     symmetric: str = "zoomout"
     n_samples: int = 0
     bijective: bool = False
+    feature_weight: float = 0.0
 
     def __post_init__(self):
         if self.symmetric not in SYMMETRIC_MODES:
@@ -78,6 +88,28 @@ class RefineConfig:
             raise ValueError(f"k_end and step must be >= 1 and n_samples >= 0, got {self}")
         if self.bijective and (self.n_samples or self.involutive_self):
             raise ValueError("bijective refinement runs on every vertex, without involutive_self")
+        if self.feature_weight < 0 or (self.feature_weight and self.bijective):
+            raise ValueError(f"feature_weight must be >= 0 and is not for bijective refinement, got {self}")
+
+
+def feature_guides(features, mass, mask, weight: float, k_end: int):
+    """Per-vertex guides of feature-guided ZoomOut from a shape's features.
+
+    Args:
+      features: ``(n_pad, c)`` per-vertex features (``[Feat1, Feat2]`` concatenated).
+      mass, mask: ``(n_pad,)`` vertex areas and padding mask (1 real, 0 padding).
+      weight: the guides' weight against the spectral embedding.
+      k_end: ZoomOut's final size: a unit-area shape's embedding row has squared norm about
+        ``k_end`` (orthonormal eigenfunctions), so each of the ``c`` channels, scaled to unit
+        area-weighted mean square, is multiplied by ``weight * sqrt(k_end / c)``.
+
+    Returns:
+      ``(n_pad, c)`` float32, zero on padding.
+    """
+    f = jnp.where(jnp.asarray(mask)[:, None] > 0, jnp.asarray(features, jnp.float32), 0.0)
+    w = jnp.where(jnp.asarray(mask) > 0, jnp.asarray(mass, jnp.float32), 0.0)
+    ms = (w[:, None] * f * f).sum(0) / jnp.maximum(w.sum(), 1e-12)
+    return f * lax.rsqrt(ms + 1e-12) * (weight * (k_end / f.shape[1]) ** 0.5)
 
 
 def _needs(which: Sequence[str], cfg: RefineConfig):
@@ -113,6 +145,14 @@ def _run_zoomout(name: str, maps: SixMaps, shapes, cfg: RefineConfig, kw) -> Dic
         kw_s = {"samples_a": s["samples"], "samples_b": t["samples"], "mask_a": s["mask"]}
     else:
         kw_s = {"mass_b": t["mass"], "mask_a": s["mask"], "mask_b": t["mask"]}
+    if cfg.feature_weight:
+        # C's source keeps its [F1, F2]; its target's halves are swapped unless the map is direct
+        g_s, g_t = (feature_guides(x["features"], x["mass"], x["mask"], cfg.feature_weight, cfg.k_end)
+                    for x in (s, t))
+        if not name.startswith("direct"):
+            half = g_t.shape[1] // 2
+            g_t = jnp.concatenate([g_t[:, half:], g_t[:, :half]], axis=1)
+        kw_s.update(guide_a=g_s, guide_b=g_t)
     involutive = cfg.involutive_self and name.startswith("self")
     return {name: zoomout(getattr(maps, field), s["evecs"], t["evecs"], k_end=cfg.k_end, step=cfg.step,
                           involutive=involutive, **kw_s, **kw)}
@@ -127,7 +167,9 @@ def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], w
       maps: the pair's six functional maps, M = a and N = b (each ``(k, k)``).
       shapes: ``{"a": {...}, "b": {...}}``, each with ``evecs (n_pad, K)`` (``K >= k_end``),
         ``mask (n_pad,)`` (1 real vertex, 0 padding), ``mass (n_pad,)`` vertex areas and,
-        when ``cfg.n_samples``, ``samples (s,) int32`` vertex indices.
+        when ``cfg.n_samples``, ``samples (s,) int32`` vertex indices; when
+        ``cfg.feature_weight``, ``features (n_pad, 2 D)``, the shape's per-vertex
+        ``[Feat1, Feat2]`` (:func:`dfmjax.model.shape_features`, concatenated).
       which: point-map names (keys of :data:`P2P_SPEC`).
       cfg: the refinement.
       memo: optional dict reused across calls on the SAME maps and shapes (e.g. several
@@ -144,7 +186,7 @@ def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], w
 
     def key(name):  # involutive matters for self maps only, so direct maps are shared across it
         return (name, cfg.k_end, cfg.step, cfg.involutive_self and name.startswith("self"), cfg.n_samples,
-                cfg.bijective)
+                cfg.bijective, cfg.feature_weight)
 
     needed = _needs(which, cfg)
     for name in needed:

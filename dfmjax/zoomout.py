@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core
+from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core, nn_query
 
 __all__ = [
     "zoomout_schedule",
@@ -91,8 +91,8 @@ def _widen(C, w: int, w_prev: int):
 
 
 @functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum", "involutive"))
-def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, *, k_end, step, chunk, width_quantum,
-                 involutive=False):
+def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, guide_a=None, guide_b=None, *, k_end, step, chunk,
+                 width_quantum, involutive=False):
     k_b0, k_a0 = C0.shape
     ka, kb = zoomout_schedule(k_a0, k_b0, k_end, step)
     segs = _segments(ka, kb, k_end, width_quantum)
@@ -130,6 +130,9 @@ def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, *, k_end, step, c
         cols = lax.broadcasted_iota(jnp.int32, (1, w), 1) < kb_t
         emb_a = pa @ C.T  # (n_a, w): C is zero outside its active block
         emb_b = jnp.where(cols, pb, 0.0)
+        if guide_a is not None:  # feature-guided: the guides' distance is added to the spectral one
+            emb_a = jnp.concatenate([emb_a, guide_a.astype(f32)], axis=1)
+            emb_b = jnp.concatenate([emb_b, guide_b.astype(f32)], axis=1)
         return nn_core(emb_a, emb_b, mask_a, chunk)
 
     C = jnp.zeros((k_end, k_end), f32).at[:k_b0, :k_a0].set(jnp.asarray(C0, f32))
@@ -173,6 +176,8 @@ def zoomout(
     involutive: bool = False,
     samples_a=None,
     samples_b=None,
+    guide_a=None,
+    guide_b=None,
 ):
     """Refine a functional map a -> b with ZoomOut.
 
@@ -198,6 +203,11 @@ def zoomout(
         vertices only, the maps refitted by least squares on them (the sub-sampled
         ZoomOut of Melzi et al., ``(n / s)^2`` times fewer nearest-neighbour flops), and
         only the final point map uses every vertex. ``mass_b`` is then unused.
+      guide_a, guide_b: optional ``(n_a, d)`` / ``(n_b, d)`` per-vertex features, already
+        weighted (:func:`dfmjax.refine.feature_guides`): every point-map step, the final one
+        included, sends vertex y of b to the vertex x of a minimising
+        ``|(Phi_a C_ab^T)[x] - Phi_b[y]|^2 + |guide_a[x] - guide_b[y]|^2`` (feature-guided
+        ZoomOut); the refits are unchanged. Without them: plain ZoomOut.
 
     Returns:
       ``(C_ab (k_end, k_end) float32, p2p_ba (n_b,) int32)``: the refined map
@@ -214,15 +224,28 @@ def zoomout(
         raise ValueError("involutive=True is for a self map: square C_ab and one shape's eigenvectors")
     if (samples_a is None) != (samples_b is None):
         raise ValueError("give both samples_a and samples_b, or neither")
+    if (guide_a is None) != (guide_b is None):
+        raise ValueError("give both guide_a and guide_b, or neither")
+    if guide_a is not None:
+        guide_a, guide_b = jnp.asarray(guide_a, jnp.float32), jnp.asarray(guide_b, jnp.float32)
+        if (guide_a.shape[0], guide_b.shape[0]) != (evecs_a.shape[0], evecs_b.shape[0]) or \
+                guide_a.shape[1] != guide_b.shape[1]:
+            raise ValueError(f"guides {guide_a.shape} / {guide_b.shape} do not fit eigenvectors "
+                             f"{evecs_a.shape} / {evecs_b.shape}")
     if samples_a is not None:
         sa, sb = jnp.asarray(samples_a, jnp.int32), jnp.asarray(samples_b, jnp.int32)
         ev_a, ev_b = jnp.asarray(evecs_a, jnp.float32), jnp.asarray(evecs_b, jnp.float32)
-        C_end, _ = _zoomout_jit(C_ab, ev_a[sa], ev_b[sb], None, None, None, k_end=int(k_end), step=int(step),
+        g = (None, None) if guide_a is None else (guide_a[sa], guide_b[sb])
+        C_end, _ = _zoomout_jit(C_ab, ev_a[sa], ev_b[sb], None, None, None, *g, k_end=int(k_end), step=int(step),
                                 chunk=int(chunk), width_quantum=wq, involutive=bool(involutive))
-        from dfmjax.pointmaps import p2p_from_fmap
-
         mask = None if mask_a is None else jnp.asarray(mask_a, jnp.float32)
-        return C_end, p2p_from_fmap(C_end, ev_a[:, :k_end], ev_b[:, :k_end], mask, chunk=int(chunk))
+        if guide_a is None:
+            from dfmjax.pointmaps import p2p_from_fmap
+
+            return C_end, p2p_from_fmap(C_end, ev_a[:, :k_end], ev_b[:, :k_end], mask, chunk=int(chunk))
+        emb_a = jnp.concatenate([ev_a[:, :k_end] @ C_end.T, guide_a], axis=1)
+        emb_b = jnp.concatenate([ev_b[:, :k_end], guide_b], axis=1)
+        return C_end, nn_query(emb_a, emb_b, mask, chunk=int(chunk))
     return _zoomout_jit(
         C_ab,
         jnp.asarray(evecs_a, jnp.float32),
@@ -230,6 +253,8 @@ def zoomout(
         None if mass_b is None else jnp.asarray(mass_b, jnp.float32),
         None if mask_a is None else jnp.asarray(mask_a, jnp.float32),
         None if mask_b is None else jnp.asarray(mask_b, jnp.float32),
+        guide_a,
+        guide_b,
         k_end=int(k_end),
         step=int(step),
         chunk=int(chunk),

@@ -171,6 +171,29 @@ def test_matcher_self_symmetry_is_not_identity(family, trained):
     assert err < 0.35 * ident
 
 
+def test_matcher_feature_guided_refinement(family, trained):
+    """RefineConfig.feature_weight through Matcher: the features reach the refinement (the maps
+    change), and the guided refinement improves on the raw map it starts from, as a refinement
+    must."""
+    from dfmjax.geodesic import GeodesicDistances
+    from dfmjax.metrics import map_error
+    from dfmjax.refine import RefineConfig
+
+    wd, _ = trained
+    a, b = family.split("test")[:2]
+    ma, mb = family.mesh(a), family.mesh(b)
+    gt, geo = family.ground_truth(a, b, "direct"), GeodesicDistances(mb)
+    err = {}
+    for w in (0.0, 0.5):
+        m = Matcher.from_checkpoint(wd, k_refine=40, refinement=RefineConfig(step=5, feature_weight=w))
+        r = m.match(ma, mb, which=("direct_ab",))
+        err[w] = (map_error(r.refined["direct_ab"], gt, geo), r.refined["direct_ab"])
+    raw = map_error(r.raw["direct_ab"], gt, geo)
+    print("raw", round(raw, 3), {w: round(e, 3) for w, (e, _) in err.items()})
+    assert not np.array_equal(err[0.0][1], err[0.5][1])
+    assert err[0.5][0] < raw
+
+
 def test_matcher_any_vertex_count(family, trained):
     wd, _ = trained
     cfg, params, step = load_params(wd)
