@@ -55,6 +55,8 @@ flags.DEFINE_string("align_to", "", "Test-time rotation search (dfmjax.alignment
                     "any adaptation and scoring; rows are named <model>+align[+tta<steps>] (empty: off).")
 flags.DEFINE_list("align_rounds", None, "Local rounds of the rotation search, in degrees (default: AlignConfig's; "
                   "'none': the global round only).")
+flags.DEFINE_float("feature_weight", 0.0, "Feature-guided ZoomOut (RefineConfig.feature_weight; 0: the protocol's "
+                   "ZoomOut); rows are named <model>+fg<weight>.")
 flags.DEFINE_bool("render_only", False, "Only re-render the table from the committed records.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
 flags.DEFINE_bool("progress", True, "Progress bars.")
@@ -100,10 +102,13 @@ def _score(name, ckpt, s, matcher_of, code):
         name = f"{name}+align"
     if FLAGS.adapt_steps:
         name = f"{name}+tta{FLAGS.adapt_steps}"
+    if FLAGS.feature_weight:
+        name = f"{name}+fg{FLAGS.feature_weight:g}"
     path = os.path.join(FLAGS.records, name, f"{s}.json")
     key = {"code_key": code, "checkpoint": os.path.relpath(os.path.abspath(ckpt)), "checkpoint_step": step,
            "pairs": [list(p) for p in pairs], "n_landmarks": FLAGS.n_landmarks, "landmark_seed": 0,
            "k_refine": FLAGS.k_refine, "root": os.path.relpath(os.path.abspath(root)),
+           **({"feature_weight": FLAGS.feature_weight} if FLAGS.feature_weight else {}),
            "adapt": {"steps": FLAGS.adapt_steps, "lr": FLAGS.adapt_lr} if FLAGS.adapt_steps else None}
     if acfg_align is not None:  # absent otherwise, so the records made before the flag keep their keys
         key["align"] = {"reference": os.path.relpath(os.path.abspath(FLAGS.align_to)),
@@ -261,6 +266,10 @@ def main(argv):
             from dfmjax import preflight
 
             raise preflight.problem("bad flag value", "--sets", f"{s!r}: choose from {', '.join(SETS)}")
+    if not FLAGS.feature_weight >= 0:
+        from dfmjax import preflight
+
+        raise preflight.problem("bad flag value", "--feature_weight", f"{FLAGS.feature_weight}: must be >= 0")
     if FLAGS.align_to:
         from dfmjax import preflight
         from dfmjax.errors import DfmError
@@ -282,7 +291,10 @@ def main(argv):
             from dfmjax.checkpoint import load_params
 
             cfg, params, step = load_params(ckpt)
-            cache[ckpt] = (Matcher(cfg.model, params, k_refine=FLAGS.k_refine), step)
+            from dfmjax.refine import RefineConfig
+
+            refinement = RefineConfig(feature_weight=FLAGS.feature_weight)
+            cache[ckpt] = (Matcher(cfg.model, params, k_refine=FLAGS.k_refine, refinement=refinement), step)
         return cache[ckpt]
 
     t0 = time.time()

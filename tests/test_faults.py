@@ -323,6 +323,7 @@ CASES = {
     "flag_unknown": (lambda w: _eval(w, "--no_such_flag", "1"), ["no_such_flag"]),
     "align_to_missing": (lambda w: _gen(w, "--align_to", os.path.join(w.base, "nope.off")), ["nope.off", "--align_to"]),
     "align_to_nan_mesh": (lambda w: _gen(w, "--align_to", w.mesh["nan"]), ["nan.off", "NaN"]),
+    "feature_weight_negative": (lambda w: _gen(w, "--feature_weight", "-1"), ["--feature_weight", "-1", ">= 0"]),
     "align_rounds_not_numbers": (lambda w: _gen(w, "--align_to", w.a, "--align_rounds", "abc"), ["--align_rounds", "abc"]),
     "align_ablation_variant_unknown": (lambda w: ("align_ablation.py", ["--variants", "bogus", "--out", "OUT/a"]),
                                        ["--variants", "bogus"]),
