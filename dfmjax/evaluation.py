@@ -33,17 +33,12 @@ def save_point_map(path: str, p2p: np.ndarray) -> None:
 def _refinement_key(matcher) -> Dict:
     """The matcher's refinement in the records' key, when it is not the paper's ZoomOut (the
     default leaves the key as before, so records of earlier runs stay valid)."""
-    import dataclasses
-
     from dfmjax.refine import RefineConfig
 
     rc = getattr(matcher, "refinement", None)
     if rc is None or rc == RefineConfig(k_end=rc.k_end, step=rc.step):
         return {}
-    d = dataclasses.asdict(rc)
-    if not d.get("feature_weight"):  # keys written before the field existed stay valid
-        d.pop("feature_weight", None)
-    return {"refinement": d}
+    return {"refinement": rc.record()}
 
 
 def evaluate(

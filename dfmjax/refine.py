@@ -91,6 +91,14 @@ class RefineConfig:
         if self.feature_weight < 0 or (self.feature_weight and self.bijective):
             raise ValueError(f"feature_weight must be >= 0 and is not for bijective refinement, got {self}")
 
+    def record(self) -> Dict:
+        """The settings as result records store them: ``feature_weight`` only when it is set,
+        so that records written before the field existed keep matching their settings."""
+        d = dataclasses.asdict(self)
+        if not d["feature_weight"]:
+            del d["feature_weight"]
+        return d
+
 
 def feature_guides(features, mass, mask, weight: float, k_end: int):
     """Per-vertex guides of feature-guided ZoomOut from a shape's features.

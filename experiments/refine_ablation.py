@@ -77,15 +77,6 @@ def variants():
     }
 
 
-def config_of(cfg):
-    """A variant's settings as its records store them: ``feature_weight`` appears only when it
-    is set, so the records written before that field existed still match their variants."""
-    d = dict(cfg.__dict__)
-    if not d.get("feature_weight"):
-        d.pop("feature_weight", None)
-    return d
-
-
 DEFAULT_VARIANTS = ("zoomout", "involutive_self", "sym_direct_then_self", "sym_self_then_direct", "sub2000")
 
 KINDS = (("direct", "direct_ab"), ("symmetric", "symmetric_ab"), ("self_symmetry", "self_a"))
@@ -157,7 +148,7 @@ def main(argv):
     meta = {"checkpoint": FLAGS.checkpoint, "split": FLAGS.split, "n_landmarks": FLAGS.n_landmarks,
             "variants": chosen, "seed": FLAGS.seed,
             "command": "python experiments/refine_ablation.py " + " ".join(sys.argv[1:]),
-            "configs": {v: config_of(all_v[v]) for v in chosen}}
+            "configs": {v: all_v[v].record() for v in chosen}}
 
     def load_records():
         if not os.path.isdir(rec_dir):
@@ -180,7 +171,6 @@ def main(argv):
     from dfmjax.geodesic import GeodesicDistances
     from dfmjax.inference import Matcher
     from dfmjax.metrics import landmark_errors
-    from dfmjax.model import shape_features
     from dfmjax.records import settings_digest
     from dfmjax.refine import refine_six
     from dfmjax.surface import farthest_point_sample
@@ -216,8 +206,7 @@ def main(argv):
                        for s in {all_v[v].n_samples for v in chosen} if s}
             arrays[n] = {"evecs": jax.numpy.asarray(p.evecs), "mask": p.mask, "mass": p.mass, "samples": samples}
             if any(all_v[v].feature_weight for v in chosen):  # per-vertex [Feat1, Feat2]
-                f1, f2 = shape_features(matcher.params, matcher.model, jax.tree_util.tree_map(jax.numpy.asarray, p.record))
-                arrays[n]["features"] = jax.numpy.concatenate([f1, f2], axis=1)[: len(p.mask)]
+                arrays[n]["features"] = matcher.vertex_features(p)
         return prepared[n]
 
     bar = tqdm(pairs, desc="pairs", disable=not FLAGS.progress, file=sys.stderr)
@@ -226,7 +215,7 @@ def main(argv):
         old = json.load(open(path)) if os.path.exists(path) else {}
         if old.get("digest") != digest:
             old = {}
-        todo = [v for v in chosen if old.get(v, {}).get("config") != config_of(all_v[v])]
+        todo = [v for v in chosen if old.get(v, {}).get("config") != all_v[v].record()]
         if not todo:
             continue
         pa, pb = shape(a), shape(b)
@@ -248,7 +237,7 @@ def main(argv):
             t0 = time.time()
             p2p = refine_six(r.fmaps, sh, [w for _, w in KINDS], cfg, memo=memo)
             p2p = {w: np.asarray(jax.block_until_ready(m))[: n_of[w]] for w, m in p2p.items()}
-            rec[v] = {"seconds": time.time() - t0, "config": config_of(cfg)}
+            rec[v] = {"seconds": time.time() - t0, "config": cfg.record()}
             rec[v].update({kind: float(100 * landmark_errors(p2p[w], gts[kind], geo_t[kind]).mean())
                            for kind, w in KINDS})
         atomic_write_text(path, json.dumps(rec, indent=1))
