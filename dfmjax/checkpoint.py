@@ -443,7 +443,9 @@ def load_params(checkpoint: str) -> Tuple[TrainConfig, Any, int]:
         first = str(e).strip().splitlines()[0][:300] if str(e).strip() else ""
         raise _err("corrupt checkpoint", step_dir, f"orbax cannot restore it ({type(e).__name__}: {first})") from None
     params = jax.tree_util.tree_map(jnp.asarray, restored["params"])
-    bad = [k for k, v in zip(param_shapes(params), jax.tree_util.tree_leaves(params)) if not bool(jnp.isfinite(v).all())]
+    # on the host with numpy: a jitted isfinite per leaf compiles once per distinct shape (seconds)
+    bad = [k for k, v in zip(param_shapes(params), jax.tree_util.tree_leaves(params))
+           if not np.isfinite(np.asarray(v)).all()]
     if bad:
         raise _err("checkpoint holds NaN/inf weights", step_dir,
                    f"{len(bad)} parameter arrays are not finite (first: {bad[0]}); the run diverged")

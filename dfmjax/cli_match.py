@@ -151,12 +151,14 @@ def main(argv) -> None:
     from dfmjax.mesh import load_mesh
 
     a, b = load_mesh(FLAGS.source), load_mesh(FLAGS.target)
-    cfg, params, _ = preflight.check_checkpoint(resolve_checkpoint(FLAGS.checkpoint))
+    checkpoint = resolve_checkpoint(FLAGS.checkpoint)
+    cfg = preflight.checkpoint_config(checkpoint)  # the config alone: the size checks first
     k = cfg.model.k
     preflight.check_refinement(FLAGS.k_refine, k, FLAGS.refine_step, "--refine_step")
     need, reason = preflight.basis_need(cfg.model, FLAGS.k_refine)
     preflight.check_vertex_counts([(FLAGS.source, a.n_vertices), (FLAGS.target, b.n_vertices)], need, reason,
                                   hint="use a finer mesh" + (" or a smaller --k_refine" if FLAGS.k_refine else ""))
+    cfg, params, _ = preflight.check_checkpoint(checkpoint)
     sa, sb = output_stems(a, b)
     if FLAGS.k_refine and not FLAGS.refine_samples:
         na, nb = a.n_vertices, b.n_vertices

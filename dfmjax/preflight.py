@@ -26,6 +26,7 @@ __all__ = [
     "basis_need",
     "check_vertex_counts",
     "resolve_checkpoint",
+    "checkpoint_config",
     "check_checkpoint",
     "zoomout_seconds",
     "slow_zoomout_warning",
@@ -176,6 +177,17 @@ def resolve_checkpoint(path: str, flag: str = "--checkpoint") -> Tuple[str, str,
     if not have:
         raise problem("no checkpoint yet", flag, f"{path}: the workdir holds no committed checkpoint step")
     return p, os.path.join(p, "checkpoints", str(have[-1])), have[-1]
+
+
+def checkpoint_config(path: str, flag: str = "--checkpoint"):
+    """The :class:`~dfmjax.train_config.TrainConfig` of a checkpoint, from its ``config.json``
+    alone (:func:`resolve_checkpoint`'s checks; no array read, no network traced), so the checks
+    that need only the config (basis sizes against the meshes) come before the seconds that
+    :func:`check_checkpoint` takes."""
+    workdir, _, _ = resolve_checkpoint(path, flag)
+    from dfmjax.checkpoint import read_config
+
+    return read_config(workdir)
 
 
 def check_checkpoint(path: str, flag: str = "--checkpoint"):

@@ -116,13 +116,14 @@ def main(argv):
     from dfmjax.inference import Matcher
     from dfmjax.records import PairRecords
 
-    cfg, params, step = preflight.check_checkpoint(FLAGS.checkpoint)
+    cfg = preflight.checkpoint_config(FLAGS.checkpoint)  # the config alone: the size checks first
     k = cfg.model.k
     preflight.check_refinement(FLAGS.k_refine, k, FLAGS.zoomout_step, "--zoomout_step")
     need, reason = preflight.basis_need(cfg.model, FLAGS.k_refine)
     names = sorted({n for p in pairs for n in p})
     preflight.check_vertex_counts([(ds.mesh_path(n), ds.mesh(n).n_vertices) for n in names], need, reason,
                                   hint="use finer meshes" + (" or a smaller --k_refine" if FLAGS.k_refine else ""))
+    cfg, params, step = preflight.check_checkpoint(FLAGS.checkpoint)
     if FLAGS.k_refine and distributed.is_primary():
         n_of = {n: ds.mesh(n).n_vertices for n in names}
         a, b = max(pairs, key=lambda p: n_of[p[0]] * n_of[p[1]])

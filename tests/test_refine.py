@@ -161,9 +161,13 @@ def test_matcher_keeps_its_refinements_step_unless_told_otherwise():
 def test_feature_guided_zoomout(blob):
     """Zero guides leave ZoomOut as it is; informative guides repair a map plain ZoomOut
     cannot; in refine_six the symmetric and self maps compare the target's features with
-    their halves swapped (so [xyz, mirrored xyz] features give the mirror, not the identity)."""
+    their halves swapped (so [xyz, mirrored xyz] features give the mirror, not the identity).
+
+    The starts are deterministic: the direct map starts from the exact functional map of the
+    mirror correspondence, a fixed point of plain ZoomOut on this exactly symmetric blob, and
+    the self map from the identity, another fixed point."""
     ev_a, ev_b, m_a, m_b, n = blob["ev_a"], blob["ev_b"], blob["m_a"], blob["m_b"], blob["n"]
-    C_ba = _noisy(_fmap(blob["gt"]["direct_ab"], blob["ev_a"], blob["ev_b"], m_a), blob["rng"], s=0.5)
+    C_ba = _fmap(blob["gt"]["symmetric_ab"], ev_a, ev_b, m_a)  # the wrong (mirrored) correspondence
     plain = zo.zoomout(C_ba, ev_b, ev_a, k_end=K_END, mass_b=m_a)
     zero = zo.zoomout(C_ba, ev_b, ev_a, k_end=K_END, mass_b=m_a, guide_a=np.zeros((n, 3)), guide_b=np.zeros((n, 3)))
     np.testing.assert_array_equal(np.asarray(plain[1]), np.asarray(zero[1]))
@@ -171,7 +175,7 @@ def test_feature_guided_zoomout(blob):
     xyz_a = blob["v"].astype(np.float32)
     xyz_b = xyz_a[blob["perm"]]
     guided = zo.zoomout(C_ba, ev_b, ev_a, k_end=K_END, mass_b=m_a, guide_a=10 * xyz_b, guide_b=10 * xyz_a)
-    assert np.mean(np.asarray(plain[1]) == blob["gt"]["direct_ab"]) < 0.9  # the noise is too much for ZoomOut
+    assert np.mean(np.asarray(plain[1]) == blob["gt"]["direct_ab"]) < 0.2  # plain ZoomOut keeps the mirror
     assert np.mean(np.asarray(guided[1]) == blob["gt"]["direct_ab"]) > 0.99
     with pytest.raises(ValueError, match="both guide_a and guide_b"):
         zo.zoomout(C_ba, ev_b, ev_a, k_end=K_END, guide_a=xyz_b)
@@ -180,7 +184,7 @@ def test_feature_guided_zoomout(blob):
     shapes = _shapes(blob)
     shapes["a"]["features"] = np.concatenate([xyz_a, xyz_a * mirror], 1)
     shapes["b"]["features"] = np.concatenate([xyz_b, xyz_b * mirror], 1)
-    C_aa = _noisy(_fmap(np.arange(n), ev_a, ev_a, m_a), blob["rng"], s=0.5)  # starts near the identity
+    C_aa = _fmap(np.arange(n), ev_a, ev_a, m_a)  # starts at the identity
     maps = SixMaps(*(jnp.asarray(C) for C in (C_ba.T, C_ba, C_ba.T, C_ba, C_aa, C_aa)))
     out = refine_six(maps, shapes, ["direct_ab", "self_a"], RefineConfig(k_end=K_END, feature_weight=3.0))
     assert np.mean(np.asarray(out["direct_ab"]) == blob["gt"]["direct_ab"]) > 0.99
