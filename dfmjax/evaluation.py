@@ -133,10 +133,13 @@ def evaluate(
                 done[(a, b)] = rec
     todo = [j for j in jobs if (j[0], j[1]) not in done]
     my_names = sorted({n for a, b, _ in todo for n in (a, b)})
-    prepared, desc = {}, {}
+    prepared, desc, feats = {}, {}, {}
+    guided = refine and bool(getattr(getattr(matcher, "refinement", None), "feature_weight", 0))
     for n in tqdm(my_names, desc="descriptors", disable=not progress, file=sys.stderr):
         prepared[n] = matcher.prepare(dataset.mesh(n))
         desc[n] = matcher.descriptors(prepared[n])
+        if guided:  # per-vertex features for feature-guided ZoomOut, once per shape
+            feats[n] = matcher.vertex_features(prepared[n])
     geo = {}
 
     geo_kw = {} if geodesic_cutoff is None else {"cutoff": float(geodesic_cutoff)}
@@ -154,7 +157,7 @@ def evaluate(
     def match(job):
         a, b, kinds = job
         return matcher.match_prepared(prepared[a], prepared[b], which=tuple(w for _, w in kinds), refine=refine,
-                                      desc_a=desc[a], desc_b=desc[b])
+                                      desc_a=desc[a], desc_b=desc[b], feats_a=feats.get(a), feats_b=feats.get(b))
 
     results = (match(j) for j in todo) if devices is None else dist.map_over_devices(match, todo, devices)
     # done[(a, b)][stage][kind] = (per-landmark errors, point map or None)

@@ -203,16 +203,20 @@ class Matcher:
         return self._pair_jit[key]
 
     def match_prepared(self, a: PreparedShape, b: PreparedShape, which: Sequence[str] = POINT_MAPS,
-                       refine: bool = True, desc_a=None, desc_b=None) -> MatchResult:
-        """Match two prepared shapes (descriptors may be passed in to reuse them)."""
+                       refine: bool = True, desc_a=None, desc_b=None, feats_a=None, feats_b=None) -> MatchResult:
+        """Match two prepared shapes. Their descriptors (:meth:`descriptors`) and, for
+        feature-guided refinement, their per-vertex features (:meth:`vertex_features`) may be
+        passed in to reuse them across pairs."""
         which = tuple(which)
         for w in which:
             P2P_SPEC[w]
         desc_a = self.descriptors(a) if desc_a is None else desc_a
         desc_b = self.descriptors(b) if desc_b is None else desc_b
         refine = refine and self.k_refine > self.model.k
-        feats = (self.vertex_features(a), self.vertex_features(b)) if refine and self.refinement.feature_weight \
-            else (None, None)
+        feats = (None, None)
+        if refine and self.refinement.feature_weight:
+            feats = (self.vertex_features(a) if feats_a is None else feats_a,
+                     self.vertex_features(b) if feats_b is None else feats_b)
         maps, raw, (refined, refined_ok) = self._pair_fn(which, refine)(
             desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask, a.mass, b.mass, a.samples, b.samples,
             *feats

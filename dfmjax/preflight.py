@@ -20,6 +20,7 @@ from dfmjax.errors import DfmError
 __all__ = [
     "problem",
     "check_int",
+    "check_float",
     "check_refinement",
     "check_output_file",
     "check_output_dir",
@@ -47,6 +48,13 @@ def check_int(flag: str, value, lo: Optional[int] = None, hi: Optional[int] = No
         rng = (f"must be in {lo}..{hi}" if lo is not None and hi is not None
                else f"must be >= {lo}" if lo is not None else f"must be <= {hi}")
         raise problem("bad flag value", flag, f"{value} {rng}" + (f" ({why})" if why else ""))
+
+
+def check_float(flag: str, value, lo: Optional[float] = None, hi: Optional[float] = None, why: str = "") -> None:
+    """:func:`check_int` for a float flag; NaN is refused too."""
+    if value is not None and value != value:
+        raise problem("bad flag value", flag, f"{value} is not a number")
+    check_int(flag, value, lo, hi, why)
 
 
 # ---- output locations ----------------------------------------------------------------------

@@ -47,6 +47,9 @@ flags.DEFINE_string("save_maps", None, "Folder for the point maps (refined; unre
 flags.DEFINE_enum("geodesics", "exact", ["exact", "dijkstra"], "exact (MMP) or dijkstra (APPROXIMATE, labelled).")
 flags.DEFINE_integer("k_refine", 100, "ZoomOut's final basis size (0: no refinement).")
 flags.DEFINE_integer("zoomout_step", 1, "ZoomOut's basis increment.")
+flags.DEFINE_float("feature_weight", 0.0, "Feature-guided ZoomOut: weight of the network's per-vertex features in "
+                   "every point-map step (RefineConfig.feature_weight; 0: the paper's ZoomOut; 0.5 chosen on "
+                   "validation, benchmarks/results/refine_ablation.md).")
 flags.DEFINE_integer("max_pairs", 0, "Evaluate only the first N pairs (0: all).")
 flags.DEFINE_integer("workers", 1, "Processes for exact geodesic rows.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
@@ -77,6 +80,7 @@ def check_flags():
             raise DfmError(f"--{f} is required")
     preflight.check_int("--k_refine", FLAGS.k_refine, 0, why="0 turns refinement off")
     preflight.check_int("--zoomout_step", FLAGS.zoomout_step, 1)
+    preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
     preflight.check_int("--max_pairs", FLAGS.max_pairs, 0, why="0 evaluates all pairs")
     preflight.check_int("--workers", FLAGS.workers, 1)
     preflight.check_output_file(FLAGS.out, "--out")
@@ -133,7 +137,10 @@ def main(argv):
         if slow:
             print(f"warning: {slow}", file=sys.stderr, flush=True)
 
-    matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step)
+    from dfmjax.refine import RefineConfig
+
+    matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step,
+                      refinement=RefineConfig(feature_weight=FLAGS.feature_weight))
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
     records = FLAGS.out + ".partial"  # per-pair records: a rerun after an interruption resumes from them
     written = []

@@ -257,21 +257,10 @@ def main(argv):
     models, horse_models = _named(FLAGS.models, "--models"), _named(FLAGS.horse_models, "--horse_models")
     if FLAGS.render_only:
         return render({}, {})
-    from dfmjax.generalisation import SETS
-    from dfmjax.inference import Matcher
-    from dfmjax.reporting import code_key
+    from dfmjax import preflight
 
-    for s in FLAGS.sets:
-        if s not in SETS:
-            from dfmjax import preflight
-
-            raise preflight.problem("bad flag value", "--sets", f"{s!r}: choose from {', '.join(SETS)}")
-    if not FLAGS.feature_weight >= 0:
-        from dfmjax import preflight
-
-        raise preflight.problem("bad flag value", "--feature_weight", f"{FLAGS.feature_weight}: must be >= 0")
+    preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
     if FLAGS.align_to:
-        from dfmjax import preflight
         from dfmjax.errors import DfmError
         from dfmjax.mesh import load_mesh
 
@@ -282,6 +271,13 @@ def main(argv):
             _align_config()
         except (ValueError, DfmError) as e:
             raise preflight.problem("bad flag value", "--align_rounds", f"{FLAGS.align_rounds}: {e}")
+    from dfmjax.generalisation import SETS
+    from dfmjax.inference import Matcher
+    from dfmjax.reporting import code_key
+
+    for s in FLAGS.sets:
+        if s not in SETS:
+            raise preflight.problem("bad flag value", "--sets", f"{s!r}: choose from {', '.join(SETS)}")
     # the code that makes a record
     code = code_key(modules=["evaluation", "inference", "generalisation"] + (["alignment"] if FLAGS.align_to else []))
     cache = {}

@@ -74,6 +74,12 @@ def build_config():
 
 
 def main(argv):
+    from dfmjax import preflight
+
+    # the flags first, before JAX starts (a second, not five)
+    for name in ("steps", "batch_pairs", "ckpt_every", "log_every"):
+        preflight.check_int(f"--{name}", getattr(FLAGS, name), 1)
+    preflight.check_int("--seed", FLAGS.seed, 0)
     from dfmjax import distributed
 
     distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)  # before any JAX use

@@ -24,6 +24,16 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 
+# The suite compiles many small programs and runs each a few times, so XLA's CPU optimisation
+# passes cost more than they save (test_kpconv + test_training: 225 -> 175 CPU s on this 2-core
+# machine; the KPConv init compiles in 2.5 s instead of 8.8 s). Set for the test processes and
+# the scripts they start, unless the caller chose an optimisation level; users' runs keep XLA's
+# defaults. Every comparison in the suite is between runs under the same flags.
+_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FAST_COMPILE).strip()
+
+
 def pytest_sessionfinish(session, exitstatus):
     if _OWN_JAX_CACHE:
         shutil.rmtree(_OWN_JAX_CACHE, ignore_errors=True)

@@ -109,11 +109,11 @@ def test_kill_and_resume_is_exact(tmp_path, cfg, bank, monkeypatch):
 
     make = train_mod.make_bank_step
     monkeypatch.setattr(train_mod, "make_bank_step", spy)
-    short = dataclasses.replace(cfg, steps=12)
+    short = dataclasses.replace(cfg, steps=4)
     a, b = str(tmp_path / "a"), str(tmp_path / "b")
-    full, _ = train(short, a, ckpt_every=6, bank=bank, progress=False, log=lambda s: None)
-    train(short, b, ckpt_every=6, stop_at=6, bank=bank, progress=False, log=lambda s: None)  # "killed" after 6
-    resumed, _ = train(short, b, ckpt_every=6, bank=bank, progress=False, log=lambda s: None)
+    full, _ = train(short, a, ckpt_every=2, bank=bank, progress=False, log=lambda s: None)
+    train(short, b, ckpt_every=2, stop_at=2, bank=bank, progress=False, log=lambda s: None)  # "killed" after 2
+    resumed, _ = train(short, b, ckpt_every=2, bank=bank, progress=False, log=lambda s: None)
     for x, y in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(resumed)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     # no run compiled its step twice, fresh or resumed (a compilation of the step costs 15-20 s
@@ -171,10 +171,11 @@ def test_matcher_self_symmetry_is_not_identity(family, trained):
     assert err < 0.35 * ident
 
 
-def test_matcher_feature_guided_refinement(family, trained):
+def test_matcher_feature_guided_refinement(family, trained, tmp_path):
     """RefineConfig.feature_weight through Matcher: the features reach the refinement (the maps
     change), and the guided refinement improves on the raw map it starts from, as a refinement
-    must."""
+    must. evaluate(), which computes each shape's features once and passes them in, writes the
+    same maps."""
     from dfmjax.geodesic import GeodesicDistances
     from dfmjax.metrics import map_error
     from dfmjax.refine import RefineConfig
@@ -186,12 +187,15 @@ def test_matcher_feature_guided_refinement(family, trained):
     err = {}
     for w in (0.0, 0.5):
         m = Matcher.from_checkpoint(wd, k_refine=40, refinement=RefineConfig(step=5, feature_weight=w))
-        r = m.match(ma, mb, which=("direct_ab",))
+        r = m.match(ma, mb, which=("direct_ab", "symmetric_ab"))
         err[w] = (map_error(r.refined["direct_ab"], gt, geo), r.refined["direct_ab"])
     raw = map_error(r.raw["direct_ab"], gt, geo)
     print("raw", round(raw, 3), {w: round(e, 3) for w, (e, _) in err.items()})
     assert not np.array_equal(err[0.0][1], err[0.5][1])
     assert err[0.5][0] < raw
+    evaluate(m, family, [(a, b)], geodesics="dijkstra", save_maps=str(tmp_path), progress=False, self_shapes=[])
+    saved = np.loadtxt(tmp_path / f"{a}__{b}.direct.txt", dtype=np.int64)
+    np.testing.assert_array_equal(saved, r.refined["direct_ab"])
 
 
 def test_matcher_any_vertex_count(family, trained):
