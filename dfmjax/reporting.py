@@ -433,6 +433,8 @@ LEARNED_RECORD_FILES = ("faust_xyz_test380.json", "faust_cpu_test380_raw.json")
 EXTRA_LEARNED = (
     ("Ours, WKS input (dfmjax default model; trained on 000-069)", "faust_wks_test380.json"),
     ("Ours, no labels (unsupervised, mirror branch; trained on 000-069)", "faust_unsup_mirror_test380.json"),
+    ("Ours, WKS input, feature-guided ZoomOut (w = 0.5, step 5: chosen on validation)",
+     "faust_wks_fg05s5_test380.json"),
 )
 
 
