@@ -51,6 +51,9 @@ def define_flags() -> None:
                          "(0: every vertex, the paper's protocol; 2000: as Matcher.FAST, several times faster).")
     flags.DEFINE_integer("refine_step", 1, "Eigenfunctions ZoomOut adds per iteration (1: the paper's protocol; "
                          "5: as Matcher.FAST, as accurate on the validation split with 5x fewer iterations).")
+    flags.DEFINE_float("feature_weight", 0.0, "Feature-guided ZoomOut: weight of the network's per-vertex features "
+                       "in every point-map step (0: the paper's ZoomOut; 0.5 with --refine_step 5: chosen on "
+                       "validation, 1.66 / 2.88 / 2.59 on FAUST_r's 380 test pairs against 1.90 / 3.03 / 2.62).")
     flags.DEFINE_integer("up_axis", 1, "Vertical axis of the meshes, for the figure (0 = x, 1 = y, 2 = z; FAUST_r: 1).")
     flags.DEFINE_bool("ply", True, "Also write the colour transfer as coloured PLY meshes.")
 
@@ -146,6 +149,7 @@ def main(argv) -> None:
     preflight.check_int("--refine_samples", FLAGS.refine_samples, 0, why="0 iterates on every vertex")
     preflight.check_int("--refine_step", FLAGS.refine_step, 1)
     preflight.check_int("--up_axis", FLAGS.up_axis, 0, 2, why="0 = x, 1 = y, 2 = z")
+    preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
     preflight.check_output_dir(FLAGS.out_dir, "--out_dir")
     # 2. the meshes, then the checkpoint against its config, then the meshes against the model
     from dfmjax.mesh import load_mesh
@@ -175,7 +179,8 @@ def main(argv) -> None:
     from dfmjax.refine import RefineConfig
 
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine,
-                      refinement=RefineConfig(n_samples=FLAGS.refine_samples, step=FLAGS.refine_step))
+                      refinement=RefineConfig(n_samples=FLAGS.refine_samples, step=FLAGS.refine_step,
+                                              feature_weight=FLAGS.feature_weight))
     r = matcher.match(a, b)
     out = write_outputs(a, b, r, FLAGS.out_dir, (sa, sb), up_axis=FLAGS.up_axis, ply=FLAGS.ply)
     extra = f" and {len(out['ply'])} coloured PLY meshes" if out["ply"] else ""

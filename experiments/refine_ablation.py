@@ -74,6 +74,8 @@ def variants():
         "features05_step5": RefineConfig(step=5, feature_weight=0.5),
         "features07_step5": RefineConfig(step=5, feature_weight=0.7),
         "features05": RefineConfig(feature_weight=0.5),
+        "features05_step5_k150": RefineConfig(k_end=150, step=5, feature_weight=0.5),
+        "features05_step5_k200": RefineConfig(k_end=200, step=5, feature_weight=0.5),
     }
 
 

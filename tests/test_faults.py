@@ -308,6 +308,8 @@ CASES = {
     "k_refine_not_above_k": (lambda w: _match(w, w.a, w.b, "--k_refine", "10"), ["--k_refine", "must exceed 12"]),
     "zoomout_step_0": (lambda w: _eval(w, "--zoomout_step", "0"), ["--zoomout_step", "0"]),
     "eval_feature_weight_nan": (lambda w: _eval(w, "--feature_weight", "nan"), ["--feature_weight", "not a number"]),
+    "match_feature_weight_negative": (lambda w: _match(w, w.a, w.b, "--feature_weight", "-0.5"),
+                                      ["--feature_weight", "-0.5", ">= 0"]),
     "refine_step_0": (lambda w: _match(w, w.a, w.b, "--refine_step", "0"), ["--refine_step", "0"]),
     "refine_step_above_range": (lambda w: _match(w, w.a, w.b, "--k_refine", "20", "--refine_step", "9"),
                                 ["--refine_step", "9", "8 eigenfunctions"]),
@@ -346,11 +348,12 @@ CASES = {
     "flag_required": (lambda w: ("evaluate.py", ["--data_root", w.fam, "--out", "OUT/x.json"]), ["--checkpoint"]),
 }
 # cases whose check comes before JAX starts (flags and output locations): well under a second
-EARLY = {"out_dir_unwritable", "out_dir_is_a_file", "out_unwritable", "out_is_a_folder", "out_parent_is_a_file",
-         "save_maps_is_a_file", "save_maps_unwritable", "max_pairs_negative", "k_refine_negative", "zoomout_step_0",
-         "refine_step_0", "eval_feature_weight_nan", "up_axis_9", "prepare_k_negative", "prepare_workers_0", "prepare_perturb_level_7",
-         "prepare_perturb_kind_unknown", "flag_not_an_integer", "flag_unknown", "flag_enum", "flag_required",
-         "align_ablation_variant_unknown"}
+EARLY = {"align_ablation_variant_unknown", "eval_feature_weight_nan", "flag_enum", "flag_not_an_integer",
+         "flag_required", "flag_unknown", "k_refine_negative", "match_feature_weight_negative",
+         "max_pairs_negative", "out_dir_is_a_file", "out_dir_unwritable", "out_is_a_folder",
+         "out_parent_is_a_file", "out_unwritable", "prepare_k_negative", "prepare_perturb_kind_unknown",
+         "prepare_perturb_level_7", "prepare_workers_0", "refine_step_0", "save_maps_is_a_file",
+         "save_maps_unwritable", "up_axis_9", "zoomout_step_0"}
 
 
 @pytest.fixture(scope="module")
