@@ -126,11 +126,14 @@ def p2p_from_fmap(
     evecs_b: jax.Array,
     mask_a: Optional[jax.Array] = None,
     chunk: int = DEFAULT_CHUNK,
+    guide_a: Optional[jax.Array] = None,
+    guide_b: Optional[jax.Array] = None,
 ) -> jax.Array:
     """Point map b -> a from a functional map a -> b (docs/method.md §2).
 
     Vertex ``y`` of b is sent to the vertex ``x`` of a minimising
-    ``|| (evecs_a[:, :k_a] C_ab^T)[x] - evecs_b[y, :k_b] ||``.
+    ``|| (evecs_a[:, :k_a] C_ab^T)[x] - evecs_b[y, :k_b] ||^2`` (plus
+    ``|| guide_a[x] - guide_b[y] ||^2`` when guides are given).
     For a point map a -> b, pass ``C_ba`` (and swap the bases).
 
     Args:
@@ -139,6 +142,9 @@ def p2p_from_fmap(
       evecs_b: ``(n_b, K_b)`` eigenvectors of b, ``K_b >= k_b``.
       mask_a: optional ``(n_a,)``: padded vertices of a (mask 0) are never chosen.
       chunk: queries per chunk.
+      guide_a, guide_b: optional ``(n_a, d)`` / ``(n_b, d)`` per-vertex features, already
+        weighted, compared beside the spectral embedding (feature-guided ZoomOut's read-out,
+        :func:`dfmjax.zoomout.zoomout`).
 
     Returns:
       ``p2p_ba (n_b,) int32``, indices into a's vertices.
@@ -149,6 +155,9 @@ def p2p_from_fmap(
     C_ab = jnp.asarray(C_ab, jnp.float32)
     emb_a = jnp.asarray(evecs_a[:, :k_a], jnp.float32) @ C_ab.T  # (n_a, k_b)
     emb_b = jnp.asarray(evecs_b[:, :k_b], jnp.float32)  # (n_b, k_b)
+    if guide_a is not None:
+        emb_a = jnp.concatenate([emb_a, jnp.asarray(guide_a, jnp.float32)], axis=1)
+        emb_b = jnp.concatenate([emb_b, jnp.asarray(guide_b, jnp.float32)], axis=1)
     return nn_core(emb_a, emb_b, mask_a, chunk)
 
 

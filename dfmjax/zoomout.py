@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core, nn_query
+from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core
 
 __all__ = [
     "zoomout_schedule",
@@ -238,14 +238,11 @@ def zoomout(
         g = (None, None) if guide_a is None else (guide_a[sa], guide_b[sb])
         C_end, _ = _zoomout_jit(C_ab, ev_a[sa], ev_b[sb], None, None, None, *g, k_end=int(k_end), step=int(step),
                                 chunk=int(chunk), width_quantum=wq, involutive=bool(involutive))
-        mask = None if mask_a is None else jnp.asarray(mask_a, jnp.float32)
-        if guide_a is None:
-            from dfmjax.pointmaps import p2p_from_fmap
+        from dfmjax.pointmaps import p2p_from_fmap
 
-            return C_end, p2p_from_fmap(C_end, ev_a[:, :k_end], ev_b[:, :k_end], mask, chunk=int(chunk))
-        emb_a = jnp.concatenate([ev_a[:, :k_end] @ C_end.T, guide_a], axis=1)
-        emb_b = jnp.concatenate([ev_b[:, :k_end], guide_b], axis=1)
-        return C_end, nn_query(emb_a, emb_b, mask, chunk=int(chunk))
+        mask = None if mask_a is None else jnp.asarray(mask_a, jnp.float32)
+        return C_end, p2p_from_fmap(C_end, ev_a[:, :k_end], ev_b[:, :k_end], mask, chunk=int(chunk),
+                                    guide_a=guide_a, guide_b=guide_b)
     return _zoomout_jit(
         C_ab,
         jnp.asarray(evecs_a, jnp.float32),
