@@ -1,10 +1,13 @@
-"""How a training step maps its pairs: ``jax.lax.map`` (one pair after the other) against ``jax.vmap``.
+"""How a training step maps its pairs: gradients accumulated over a scan, ``jax.lax.map``, ``jax.vmap``.
 
     python benchmarks/bench_pair_map.py
 
-The same step of this tree (:func:`dfmjax.train.bank_step_fn`), compiled twice, once per
-``sequential`` setting, on the same bank, pairs and keys, alternating the two twice in one
-process so that the machine's load hits both alike:
+The same step of this tree (:func:`dfmjax.train.bank_step_fn`), compiled once per
+``pair_map`` form (:data:`dfmjax.train.PAIR_MAPS`: ``accumulate``, the default on one device,
+each pair's loss and gradient in turn summed in a scan's carry; ``scan``, the loss mapped by
+:func:`jax.lax.map` and differentiated as a whole; ``vmap``), on the same bank, pairs and
+keys, the forms
+alternating ``--rounds`` times in one process so that the machine's load hits all alike:
 
 * ``supervised_b4``: ``experiments/configs/faust_cpu.py`` (DiffusionNet CPU preset, xyz input,
   4 pairs a step, augmentation on) on 8 FAUST_r training shapes (tr_reg_000-007);
@@ -15,7 +18,7 @@ process so that the machine's load hits both alike:
 
 Steps are timed after their compilation (median of ``--steps``). Pre-processing comes from
 the cache and is not timed. Writes ``benchmarks/results/pair_map.json``
-(``speedup_map_over_vmap`` per case).
+(``speedup_accumulate_over_scan`` and ``speedup_accumulate_over_vmap`` per case).
 """
 
 from __future__ import annotations
@@ -32,21 +35,21 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def time_steps(cfg, bank, params, n_steps: int, rounds: int = 2):
-    """``{sequential: [median step seconds per round]}`` and the compile seconds."""
+    """``{pair_map: [median step seconds per round]}`` and ``{pair_map: [first-call seconds]}``."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from dfmjax.train import bank_step_fn, commit_state, device_bank, make_optimizer, step_pairs
+    from dfmjax.train import PAIR_MAPS, bank_step_fn, commit_state, device_bank, make_optimizer, step_pairs
 
     opt = make_optimizer(cfg)
     db = device_bank(bank, cfg)
     n = len(bank.names)
-    out = {True: [], False: []}
-    compile_s = {True: [], False: []}
+    out = {m: [] for m in PAIR_MAPS}
+    compile_s = {m: [] for m in PAIR_MAPS}
     for _ in range(rounds):
-        for seq in (False, True):
-            fn = jax.jit(bank_step_fn(cfg, opt, sequential=seq))
+        for seq in PAIR_MAPS:
+            fn = jax.jit(bank_step_fn(cfg, opt, pair_map=seq))
             p, st = commit_state((params, opt.init(params)))
             t0 = time.time()
             jax.block_until_ready(fn(p, st, db, jnp.asarray(step_pairs(n, cfg, 1)), jax.random.PRNGKey(1)))
@@ -58,7 +61,7 @@ def time_steps(cfg, bank, params, n_steps: int, rounds: int = 2):
                 jax.block_until_ready(fn(p, st, db, idx, jax.random.PRNGKey(s)))
                 ts.append(time.time() - t0)
             out[seq].append(float(np.median(ts)))
-            print(f"  sequential={seq}: first call {compile_s[seq][-1]:.1f} s, step {1000 * out[seq][-1]:.0f} ms",
+            print(f"  {seq}: first call {compile_s[seq][-1]:.1f} s, step {1000 * out[seq][-1]:.0f} ms",
                   flush=True)
     return out, compile_s
 
@@ -111,16 +114,18 @@ def main():
         cases["unsupervised_b1"] = (tcfg, time_steps(tcfg, bank, params, args.steps, args.rounds))
 
     res = {"info": run_info(), "steps_timed": args.steps, "rounds": args.rounds, "cases": {},
-           "speedup_map_over_vmap": {}}
+           "speedup_accumulate_over_scan": {}, "speedup_accumulate_over_vmap": {}}
     for name, (cfg, (t, c)) in cases.items():
-        vm, sq = float(np.median(t[False])), float(np.median(t[True]))
-        res["cases"][name] = {"batch_pairs": cfg.batch_pairs, "loss": cfg.loss, "vmap_step_s": round(vm, 4),
-                              "lax_map_step_s": round(sq, 4), "vmap_rounds_s": [round(x, 4) for x in t[False]],
-                              "lax_map_rounds_s": [round(x, 4) for x in t[True]],
-                              "first_call_s": {"vmap": [round(x, 1) for x in c[False]],
-                                               "lax_map": [round(x, 1) for x in c[True]]}}
-        res["speedup_map_over_vmap"][name] = round(vm / sq, 2)
-        print(f"{name}: vmap {1000 * vm:.0f} ms, lax.map {1000 * sq:.0f} ms a step: {vm / sq:.2f}x")
+        med = {m: float(np.median(v)) for m, v in t.items()}
+        res["cases"][name] = {"batch_pairs": cfg.batch_pairs, "loss": cfg.loss,
+                              **{f"{m}_step_s": round(v, 4) for m, v in med.items()},
+                              "rounds_s": {m: [round(x, 4) for x in v] for m, v in t.items()},
+                              "first_call_s": {m: [round(x, 1) for x in v] for m, v in c.items()}}
+        acc = med["accumulate"]
+        res["speedup_accumulate_over_scan"][name] = round(med["scan"] / acc, 2)
+        res["speedup_accumulate_over_vmap"][name] = round(med["vmap"] / acc, 2)
+        print(f"{name}: " + ", ".join(f"{m} {1000 * v:.0f} ms" for m, v in med.items()) + " a step: accumulate "
+              f"{med['scan'] / acc:.2f}x over scan, {med['vmap'] / acc:.2f}x over vmap")
     write_result(args.out, res)
 
 

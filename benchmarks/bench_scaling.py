@@ -108,7 +108,7 @@ def child_steps(family: str, steps: int, out: str) -> None:
         batches = [jax.device_put(batch_for_step(bank, cfg, s)) for s in range(steps + 1)]
     else:
         # the host-batch step: (params, opt_state, rec_m, rec_n, lm, key), the batch arguments sharded
-        step_fn = dist.make_sharded_train_step(train_step_fn(cfg, opt, sequential=False), mesh, n_args=6,
+        step_fn = dist.make_sharded_train_step(train_step_fn(cfg, opt, pair_map="vmap"), mesh, n_args=6,
                                                batch_args=(2, 3, 4), n_out=3)
         params, opt_state = dist.replicate((params, opt_state), mesh)
         batches = [dist.shard_batch(batch_for_step(bank, cfg, s), mesh, cfg.batch_pairs) for s in range(steps + 1)]

@@ -11,12 +11,16 @@ on resume, so no step is recorded twice).
 Speed: the whole training bank is put on the device once (:func:`device_bank`) and
 the jit-compiled step (:func:`make_bank_step`) receives only the step's ``(B, 2)``
 pair indices and gathers the records itself; the step compiles once per run. On one
-device the pairs of a step are mapped with :func:`jax.lax.map` (one pair after the
-other, each with plain matrix products), not :func:`jax.vmap`: on XLA's CPU backend the
-batched products of a vmapped network make the same step 1.28x (faust_cpu, 4 pairs) to
-1.37x (an adaptation step, 1 pair) slower (``benchmarks/bench_pair_map.py``,
-``benchmarks/results/pair_map.json``). A step sharded over a device mesh keeps ``vmap``, which the partitioner splits over
-the devices.
+device the step takes its pairs one after the other and accumulates their gradients
+(``pair_map="accumulate"``): a :func:`jax.lax.scan` whose body is ONE pair's loss and
+gradient, each with plain matrix products, summed in the carry. The batch's loss is the
+mean of its pairs' losses, so this is the same gradient as differentiating the mapped loss
+(``"scan"``), without what that costs on XLA's CPU backend: the backward pass of a
+``lax.map`` stores every pair's activations with dynamic-update-slices and copies, 28% of
+the op time in a trace of the faust_cpu step (4 pairs). :func:`jax.vmap` (``"vmap"``) makes
+the network's products batched ones, slower still on CPU; a step sharded over a device
+mesh uses it, since the partitioner splits the vmapped pairs over the devices
+(``benchmarks/bench_pair_map.py``, ``benchmarks/results/pair_map.json``).
 
 Faults: every step reports whether its loss and gradients are finite; a non-finite
 step's update is not applied (the parameters and optimiser state stay those of the
@@ -46,13 +50,13 @@ from dfmjax.cache import atomic_write_text
 from dfmjax.checkpoint import committed_steps, fault_point, load_params, manager, read_config, restore_checkpoint, save_checkpoint, write_config
 from dfmjax.errors import DfmError
 from dfmjax.fmaps import SixMaps
-from dfmjax.losses import batched_spectral_loss
+from dfmjax.losses import spectral_loss
 from dfmjax.model import init_params, pair_fmaps
 from dfmjax.train_config import TrainConfig
 from dfmjax.unsupervised import orientation_tensor
 
 __all__ = ["TrainConfig", "TrainingDiverged", "gt_six_maps", "make_optimizer", "make_train_step", "train_step_fn",
-           "bank_step_fn", "make_bank_step", "map_pairs", "device_bank", "commit_state", "step_pairs", "sample_pairs", "batch_for_step", "train",
+           "bank_step_fn", "make_bank_step", "map_pairs", "PAIR_MAPS", "device_bank", "commit_state", "step_pairs", "sample_pairs", "batch_for_step", "train",
            "load_params", "check_workdir", "history_span_s"]
 
 _manager = manager  # the old private name (tests, scripts)
@@ -104,70 +108,125 @@ def gt_six_maps(lm_m, sym_m, lm_n, sym_n) -> SixMaps:
     )
 
 
-def map_pairs(fn: Callable, *batches, sequential: bool = True):
+#: How a step maps its pairs (:func:`make_bank_step`): ``"accumulate"`` (one device: each
+#: pair's loss and gradient in turn, summed in a scan's carry), ``"scan"`` (:func:`jax.lax.map`
+#: of the loss, differentiated as a whole) or ``"vmap"`` (a mesh-sharded step).
+PAIR_MAPS = ("accumulate", "scan", "vmap")
+
+
+def map_pairs(fn: Callable, *batches, pair_map: str = "scan"):
     """``fn`` over the leading (pair) axis of ``batches``, outputs stacked on that axis.
 
-    ``sequential``: :func:`jax.lax.map` (one pair after the other, unbatched products: the
-    fast form on one device), else :func:`jax.vmap` (what a mesh-sharded step needs, so the
+    ``pair_map``: ``"scan"`` (:func:`jax.lax.map`: one pair after the other, unbatched
+    products) or ``"vmap"`` (:func:`jax.vmap`: what a mesh-sharded step needs, so the
     partitioner can split the pairs over the devices). The two agree to float rounding.
     """
-    if sequential:
-        return jax.lax.map(lambda xs: fn(*xs), batches)
-    return jax.vmap(fn)(*batches)
+    if pair_map not in ("scan", "vmap"):
+        raise ValueError(f"map_pairs: pair_map must be 'scan' or 'vmap', got {pair_map!r}")
+    if pair_map == "vmap":
+        return jax.vmap(fn)(*batches)
+    return jax.lax.map(lambda xs: fn(*xs), batches)
 
 
-def make_loss_fn(cfg: TrainConfig, sequential: bool = True) -> Callable:
-    """``loss(params, rec_m, rec_n, gt, key) -> scalar`` mean spectral loss over a batch of pairs
-    (``sequential``: how the pairs are mapped, :func:`map_pairs`)."""
+def _pair_loss_parts(cfg: TrainConfig):
+    """``(prepare, pair_loss)``: the batch's loss is the mean over its pairs of ``pair_loss``.
+
+    ``prepare(rec_m, rec_n, gt, key) -> (rec_m, rec_n, gt, keys)`` augments the batch (the
+    augmentation does not depend on the parameters) and draws one key per pair;
+    ``pair_loss(params, rm, rn, gt_i, key_i) -> scalar`` is ONE pair's loss (the spectral
+    loss, or :mod:`dfmjax.unsupervised`'s weighted terms, which ignore ``gt_i``).
+    """
     mcfg = cfg.model
     mod = mcfg.backbone_module()
     bcfg = mcfg.backbone_config()
-    if not cfg.supervised:
-        return _unsupervised_loss_fn(cfg, sequential)
 
-    def loss_fn(params, rec_m, rec_n, gt: SixMaps, key):
-        if cfg.augment:
-            b = rec_m["mask"].shape[0]
-            keys = jax.random.split(key, 2 * b)
+    def augment(rec_m, rec_n, key):
+        if not cfg.augment:
+            return rec_m, rec_n
+        b = rec_m["mask"].shape[0]
+        keys = jax.random.split(key, 2 * b)
+        aug = jax.vmap(lambda r, k: mod.augment(r, k, bcfg))
+        return aug(rec_m, keys[:b]), aug(rec_n, keys[b:])
 
-            def aug(rec, k):
-                return mod.augment(rec, k, bcfg)
+    if cfg.supervised:
+        def prepare(rec_m, rec_n, gt, key):
+            rec_m, rec_n = augment(rec_m, rec_n, key)
+            return rec_m, rec_n, gt, jnp.zeros((rec_m["mask"].shape[0],), jnp.uint32)
 
-            rec_m = jax.vmap(aug)(rec_m, keys[:b])
-            rec_n = jax.vmap(aug)(rec_n, keys[b:])
-        pred = map_pairs(lambda rm, rn: pair_fmaps(params, mcfg, rm, rn), rec_m, rec_n, sequential=sequential)
-        return batched_spectral_loss(pred, gt)
+        def pair_loss(params, rm, rn, gt_i, key_i):
+            del key_i
+            return spectral_loss(pair_fmaps(params, mcfg, rm, rn), gt_i)
 
-    return loss_fn
+        return prepare, pair_loss
 
-
-def _unsupervised_loss_fn(cfg: TrainConfig, sequential: bool = True) -> Callable:
-    """``loss(params, rec_m, rec_n, gt, key)`` of :mod:`dfmjax.unsupervised` (``gt`` is unused)."""
     from dfmjax.model import shape_features
     from dfmjax.unsupervised import UnsupervisedConfig, pair_terms, weighted_total
 
-    mcfg = cfg.model
-    mod = mcfg.backbone_module()
-    bcfg = mcfg.backbone_config()
     ucfg = UnsupervisedConfig.from_items(cfg.loss_cfg)
 
-    def loss_fn(params, rec_m, rec_n, gt, key):
+    def prepare(rec_m, rec_n, gt, key):
         del gt
-        b = rec_m["mask"].shape[0]
         k_aug, k_loss = jax.random.split(key)
-        if cfg.augment:
-            keys = jax.random.split(k_aug, 2 * b)
-            rec_m = jax.vmap(lambda r, k: mod.augment(r, k, bcfg))(rec_m, keys[:b])
-            rec_n = jax.vmap(lambda r, k: mod.augment(r, k, bcfg))(rec_n, keys[b:])
+        rec_m, rec_n = augment(rec_m, rec_n, k_aug)
+        return rec_m, rec_n, None, jax.random.split(k_loss, rec_m["mask"].shape[0])
 
-        def one(rm, rn, k):
-            fm, fn = shape_features(params, mcfg, rm), shape_features(params, mcfg, rn)
-            _, terms = pair_terms(fm, fn, rm, rn, mcfg.k, mcfg.lam, ucfg, k)
-            return weighted_total(terms, ucfg)
+    def pair_loss(params, rm, rn, gt_i, key_i):
+        del gt_i
+        fm, fn = shape_features(params, mcfg, rm), shape_features(params, mcfg, rn)
+        _, terms = pair_terms(fm, fn, rm, rn, mcfg.k, mcfg.lam, ucfg, key_i)
+        return weighted_total(terms, ucfg)
 
-        return jnp.mean(map_pairs(one, rec_m, rec_n, jax.random.split(k_loss, b), sequential=sequential))
+    return prepare, pair_loss
+
+
+def _check_pair_map(pair_map: str) -> None:
+    if pair_map not in PAIR_MAPS:
+        raise ValueError(f"pair_map must be one of {PAIR_MAPS}, got {pair_map!r}")
+
+
+def make_loss_fn(cfg: TrainConfig, pair_map: str = "accumulate") -> Callable:
+    """``loss(params, rec_m, rec_n, gt, key) -> scalar``: the mean loss over a batch of pairs
+    (the spectral loss, or the unsupervised one, which ignores ``gt``; ``pair_map``: how the
+    pairs are mapped, :data:`PAIR_MAPS`; a loss alone is mapped by ``"accumulate"`` as by
+    ``"scan"``)."""
+    _check_pair_map(pair_map)
+    prepare, pair_loss = _pair_loss_parts(cfg)
+    form = "scan" if pair_map == "accumulate" else pair_map
+
+    def loss_fn(params, rec_m, rec_n, gt, key):
+        batch = prepare(rec_m, rec_n, gt, key)
+        return jnp.mean(map_pairs(lambda rm, rn, g, k: pair_loss(params, rm, rn, g, k), *batch, pair_map=form))
 
     return loss_fn
+
+
+def _loss_and_grads_fn(cfg: TrainConfig, pair_map: str) -> Callable:
+    """``(params, rec_m, rec_n, gt, key) -> (loss, grads)`` of :func:`make_loss_fn`.
+
+    ``"accumulate"``: a :func:`jax.lax.scan` over the pairs whose body takes ONE pair's loss
+    and gradient and adds them to the carry, so the backward pass never stores the
+    activations of every pair (what ``"scan"``'s backward does, with a dynamic-update-slice
+    and a copy for each); the mean is taken at the end. The other forms differentiate the
+    mapped loss as a whole."""
+    _check_pair_map(pair_map)
+    if pair_map != "accumulate":
+        return jax.value_and_grad(make_loss_fn(cfg, pair_map))
+    prepare, pair_loss = _pair_loss_parts(cfg)
+    one = jax.value_and_grad(pair_loss)
+
+    def loss_and_grads(params, rec_m, rec_n, gt, key):
+        batch = prepare(rec_m, rec_n, gt, key)
+        b = batch[0]["mask"].shape[0]
+
+        def body(carry, xs):
+            loss, grads = one(params, *xs)
+            return (carry[0] + loss, jax.tree_util.tree_map(jnp.add, carry[1], grads)), None
+
+        zero = (jnp.zeros((), jnp.float32), jax.tree_util.tree_map(jnp.zeros_like, params))
+        (total, grads), _ = jax.lax.scan(body, zero, batch)
+        return total / b, jax.tree_util.tree_map(lambda g: g / b, grads)
+
+    return loss_and_grads
 
 
 def _all_finite(tree) -> jax.Array:
@@ -175,16 +234,16 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
 
 
-def _guarded_update(cfg: TrainConfig, optimizer: optax.GradientTransformation, sequential: bool = True) -> Callable:
+def _guarded_update(cfg: TrainConfig, optimizer: optax.GradientTransformation, pair_map: str = "accumulate") -> Callable:
     """``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss, finite)``.
 
     ``finite``: the loss and every gradient are finite; when not, the returned parameters
     and optimiser state are the inputs (the update is refused inside the step)."""
-    loss_fn = make_loss_fn(cfg, sequential)
+    loss_and_grads = _loss_and_grads_fn(cfg, pair_map)
 
     def update(params, opt_state, rec_m, rec_n, lm, key):
         gt = jax.vmap(gt_six_maps)(*lm) if cfg.supervised else None
-        loss, grads = jax.value_and_grad(loss_fn)(params, rec_m, rec_n, gt, key)
+        loss, grads = loss_and_grads(params, rec_m, rec_n, gt, key)
         finite = jnp.isfinite(loss) & _all_finite(grads)
         updates, new_opt = optimizer.update(grads, opt_state, params)
         new_params = optax.apply_updates(params, updates)
@@ -195,15 +254,15 @@ def _guarded_update(cfg: TrainConfig, optimizer: optax.GradientTransformation, s
     return update
 
 
-def train_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation, sequential: bool = True) -> Callable:
+def train_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation, pair_map: str = "accumulate") -> Callable:
     """The (not yet compiled) step ``(params, opt_state, rec_m, rec_n, lm, key) -> (params, opt_state, loss)``
     on host batches (:func:`batch_for_step`); a non-finite step leaves the state unchanged.
 
     ``lm`` is the tuple ``(lm_m, sym_m, lm_n, sym_n)`` of ``(B, L, k)`` landmark eigenvectors
     (``()`` for the unsupervised loss). :func:`bank_step_fn` is the faster form used by :func:`train`.
-    ``sequential``: how the pairs are mapped (:func:`map_pairs`; ``False`` for a mesh-sharded step).
+    ``pair_map``: how the pairs are mapped (:func:`map_pairs`; ``"vmap"`` for a mesh-sharded step).
     """
-    update = _guarded_update(cfg, optimizer, sequential)
+    update = _guarded_update(cfg, optimizer, pair_map)
 
     def step(params, opt_state, rec_m, rec_n, lm, key):
         return update(params, opt_state, rec_m, rec_n, lm, key)[:3]
@@ -216,7 +275,7 @@ def make_train_step(cfg: TrainConfig, optimizer: optax.GradientTransformation) -
     return jax.jit(train_step_fn(cfg, optimizer))
 
 
-def bank_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation, sequential: bool = True) -> Callable:
+def bank_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation, pair_map: str = "accumulate") -> Callable:
     """The (not yet compiled) step on a device-resident bank.
 
     ``(params, opt_state, bank, idx, key) -> (params, opt_state, loss, finite)`` with
@@ -224,9 +283,9 @@ def bank_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation, sequ
     ``idx (B, 2) int32`` the step's pairs (:func:`step_pairs`) and ``key`` the step's key.
     The records of the pairs are gathered inside the step; ``finite`` is False when the
     loss or a gradient is not finite, and then the state is returned unchanged.
-    ``sequential``: how the pairs are mapped (:func:`map_pairs`).
+    ``pair_map``: how the pairs are mapped (:func:`map_pairs`).
     """
-    update = _guarded_update(cfg, optimizer, sequential)
+    update = _guarded_update(cfg, optimizer, pair_map)
 
     def step(params, opt_state, bank, idx, key):
         im, in_ = idx[:, 0], idx[:, 1]
@@ -248,7 +307,7 @@ def make_bank_step(cfg: TrainConfig, optimizer: optax.GradientTransformation, me
     ``"data"`` axis, everything else replicated)."""
     if mesh is None:
         return jax.jit(bank_step_fn(cfg, optimizer))
-    fn = bank_step_fn(cfg, optimizer, sequential=False)
+    fn = bank_step_fn(cfg, optimizer, pair_map="vmap")
     from dfmjax import distributed as dist
 
     if cfg.batch_pairs % mesh.size:

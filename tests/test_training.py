@@ -124,11 +124,12 @@ def test_kill_and_resume_is_exact(tmp_path, cfg, bank, monkeypatch):
         train(dataclasses.replace(short, lr=1e-2), b, bank=bank, progress=False, log=lambda s: None)
 
 
-def test_pairs_mapped_one_by_one_or_vmapped_give_the_same_loss(cfg, bank):
-    """The step maps its pairs with lax.map on one device and vmap on a mesh: same loss."""
+def test_pair_forms_give_the_same_loss_and_gradient(cfg, bank):
+    """One device accumulates each pair's gradient in a scan; a mesh vmaps the pairs; the
+    loss of lax.map differentiated as a whole is the reference: the same loss and gradient."""
     import jax.numpy as jnp
 
-    from dfmjax.train import gt_six_maps, make_loss_fn
+    from dfmjax.train import _loss_and_grads_fn, gt_six_maps, make_loss_fn
 
     rec = lambda rows: jax.tree_util.tree_map(lambda a: jnp.asarray(a[rows]), dict(bank.records))  # noqa: E731
     rows_m, rows_n = np.array([0, 1, 2]), np.array([3, 0, 1])
@@ -136,9 +137,16 @@ def test_pairs_mapped_one_by_one_or_vmapped_give_the_same_loss(cfg, bank):
                                                            bank.lm_evecs[rows_n], bank.sym_evecs[rows_n])))
     params = init_params(jax.random.PRNGKey(0), cfg.model, {k: v[0] for k, v in bank.records.items()})
     key = jax.random.PRNGKey(1)
-    values = [float(jax.jit(make_loss_fn(cfg, sequential=s))(params, rec(rows_m), rec(rows_n), gt, key))
-              for s in (True, False)]
-    np.testing.assert_allclose(values[0], values[1], rtol=1e-4)
+    args = (params, rec(rows_m), rec(rows_n), gt, key)
+    loss_acc, g_acc = jax.jit(_loss_and_grads_fn(cfg, "accumulate"))(*args)
+    loss_scan, g_scan = jax.jit(_loss_and_grads_fn(cfg, "scan"))(*args)
+    loss_vmap = jax.jit(make_loss_fn(cfg, pair_map="vmap"))(*args)
+    np.testing.assert_allclose([float(loss_acc), float(loss_vmap)], [float(loss_scan)] * 2, rtol=1e-4)
+    for a, b in zip(jax.tree_util.tree_leaves(g_acc), jax.tree_util.tree_leaves(g_scan)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-5 * float(np.abs(b).max()))
+    assert float(sum(jnp.abs(x).sum() for x in jax.tree_util.tree_leaves(g_acc))) > 0
+    with pytest.raises(ValueError, match="pair_map"):
+        make_loss_fn(cfg, pair_map="loop")
 
 
 def test_siamese_branches_separate_weights_same_code(bank, cfg):
