@@ -13,8 +13,9 @@ alternating ``--rounds`` times in one process so that the machine's load hits al
   4 pairs a step, augmentation on) on 8 FAUST_r training shapes (tr_reg_000-007);
 * ``unsupervised_b1``: a test-time adaptation step (:func:`dfmjax.adapt.adapt_train_config`:
   the unsupervised loss, 1 pair a step) of the shipped ``faust_wks`` model on tr_reg_080/081;
-* ``kpconv_paper_b4`` (only with ``--cases``): ``experiments/configs/faust_paper.py`` (KPConv,
-  the paper's preset, 4 pairs a step) on the same 8 shapes.
+* ``kpconv_cpu_b4`` and ``kpconv_paper_b4`` (only with ``--cases``): ``faust_cpu.py`` with the
+  KPConv CPU preset (as ``train.py --backbone kpconv``), and ``experiments/configs/faust_paper.py``
+  (KPConv, the paper's preset), 4 pairs a step, on the same 8 shapes.
 
 Steps are timed after their compilation (median of ``--steps``). Pre-processing comes from
 the cache and is not timed. Writes ``benchmarks/results/pair_map.json``
@@ -72,7 +73,7 @@ def main():
     ap.add_argument("--steps", type=int, default=6)
     ap.add_argument("--rounds", type=int, default=2, help="alternations of the two forms")
     ap.add_argument("--cases", default="supervised_b4,unsupervised_b1",
-                    help="supervised_b4, unsupervised_b1, kpconv_paper_b4")
+                    help="supervised_b4, unsupervised_b1, kpconv_cpu_b4, kpconv_paper_b4")
     ap.add_argument("--out", default=os.path.join(REPO, "benchmarks", "results", "pair_map.json"))
     args = ap.parse_args()
 
@@ -91,16 +92,20 @@ def main():
     ds = ShapeDataset(args.data_root)
     cases = {}
     chosen = args.cases.split(",")
-    unknown = set(chosen) - {"supervised_b4", "unsupervised_b1", "kpconv_paper_b4"}
+    unknown = set(chosen) - {"supervised_b4", "unsupervised_b1", "kpconv_cpu_b4", "kpconv_paper_b4"}
     if unknown:
         raise SystemExit(f"--cases: unknown {sorted(unknown)}")
 
-    for name, config in (("supervised_b4", "faust_cpu.py"), ("kpconv_paper_b4", "faust_paper.py")):
+    for name, config in (("supervised_b4", "faust_cpu.py"), ("kpconv_cpu_b4", "faust_cpu.py"),
+                         ("kpconv_paper_b4", "faust_paper.py")):
         if name not in chosen:
             continue
         print(f"{name} ({config}, 8 shapes)", flush=True)
         cfg = dataclasses.replace(load_config_file(os.path.join(REPO, "experiments", "configs", config)),
                                   data_root=args.data_root)
+        if name == "kpconv_cpu_b4":  # what train.py --backbone kpconv makes of the config
+            cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, backbone="kpconv",
+                                                                     backbone_cfg=(("preset", "cpu"),)))
         bank = build_bank(ds, [f"tr_reg_{i:03d}" for i in range(8)], cfg.model, progress=False)
         params = init_params(jax.random.PRNGKey(0), cfg.model, {k: v[0] for k, v in bank.records.items()})
         cases[name] = (cfg, time_steps(cfg, bank, params, args.steps, args.rounds))

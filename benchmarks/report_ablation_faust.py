@@ -35,6 +35,7 @@ TRAINING_ROWS = {
     "faust_unsup": "no labels, two independent branches",
     "faust_wks_lam1e-4": "faust_wks with the regulariser's weight lambda = 1e-4 (run to step 500)",
     "faust_wks_lam1e-2": "faust_wks with the regulariser's weight lambda = 1e-2 (run to step 500)",
+    "faust_wks_10k": "faust_wks on the paper's schedule: 10,000 steps (lr 1e-3 -> 1e-4 over all of them)",
 }
 COMMON_STEP = 500
 
@@ -62,9 +63,9 @@ def main():
     trip = lambda d: "–" if not d else " / ".join(f(d.get(k)) for k in KINDS)  # noqa: E731
     doc = {"training": {}, "refinement": None,
            "not_measured": {
-               "steps_10000": "the paper's 10,000 steps: 2,000 steps of one run take 65-80 min on this shared "
-                              "2-core CPU, and faust_wks's validation direct error moved from 3.33 at step 1,000 "
-                              "to 3.28 at 2,000 (its history.jsonl)",
+               "steps_10000": "the paper's 10,000 steps (faust_wks_10k) until that run finishes: its row above "
+                              "shows the steps it has run; about 3 h at ~1.1 s a step on this 2-core CPU, resumed "
+                              "across sessions from its committed checkpoint",
                "larger_presets": "DiffusionNet 'paper' / KPConv presets: not trained here (CPU time)",
                "input_xyz_vs_wks": "the xyz model (benchmarks/checkpoints/faust) was trained on 000-079, "
                                    "which holds the validation shapes: it has no validation figure to compare",
