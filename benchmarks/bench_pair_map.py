@@ -2,8 +2,8 @@
 
     python benchmarks/bench_pair_map.py
 
-The same step of this tree (:func:`dfmjax.train.bank_step_fn`), compiled once per
-``pair_map`` form (:data:`dfmjax.train.PAIR_MAPS`: ``accumulate``, the default on one device,
+The same step of this tree (:func:`dfmjax.train_step.bank_step_fn`), compiled once per
+``pair_map`` form (:data:`dfmjax.train_step.PAIR_MAPS`: ``accumulate``, the default on one device,
 each pair's loss and gradient in turn summed in a scan's carry; ``scan``, the loss mapped by
 :func:`jax.lax.map` and differentiated as a whole; ``vmap``), on the same bank, pairs and
 keys, the forms

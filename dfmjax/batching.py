@@ -203,7 +203,7 @@ def build_bank(dataset, names: Sequence[str], cfg, with_gt: bool = True, sizes=N
 
     ``with_gt``: also the landmark eigenvectors of the ground truth (supervised training);
     the rows of landmarks that a shape's ``.mask`` / ``.sym.mask`` marks as placeholders
-    are zero, and :func:`dfmjax.train.gt_six_maps` leaves a row out of a pair's maps
+    are zero, and :func:`dfmjax.train_step.gt_six_maps` leaves a row out of a pair's maps
     when it is zero on either side. Without it no correspondence file is opened.
     ``orient_fn``: ``(mesh, evecs (n, k), mass (n,)) -> (k, k, k)``, each shape's orientation
     tensor ``fm_orient`` (the unsupervised loss needs it; pass

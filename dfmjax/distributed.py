@@ -265,7 +265,7 @@ def make_sharded_train_step(step_fn: Callable, mesh: Mesh, n_args: int = 5, batc
     leading (batch) axis over ``"data"``, the other ``n_args`` arguments and the ``n_out``
     outputs replicated.
 
-    For the training step of :func:`dfmjax.train.bank_step_fn`
+    For the training step of :func:`dfmjax.train_step.bank_step_fn`
     (``(params, opt_state, bank, idx, key) -> (params, opt_state, loss, finite)``) only the
     ``(B, 2)`` pair indices are sharded (the defaults); the replicated bank is gathered
     inside the step, so each device holds ``B / n_devices`` pairs and XLA inserts the

@@ -16,7 +16,7 @@ LAYERS = {
     "geometry": ["mesh", "spectral", "geodesic", "orientation", "surface", "remesh", "descriptors"],
     "data": ["datasets", "synthetic", "perturb", "perturb_dataset", "stress_sets", "batching", "metrics"],
     "differentiable": ["features", "fmaps", "losses", "unsupervised", "pointmaps", "zoomout", "refine"],
-    "assembly": ["model", "train_config", "train", "checkpoint", "distributed", "adapt", "alignment", "inference",
+    "assembly": ["model", "train_config", "train_step", "train", "checkpoint", "distributed", "adapt", "alignment", "inference",
                  "records", "evaluation", "preflight", "viz", "baselines", "comparison", "robustness", "reporting",
                  "pretrained", "cli_match", "generalisation"],
 }

@@ -129,7 +129,7 @@ def test_pair_forms_give_the_same_loss_and_gradient(cfg, bank):
     loss of lax.map differentiated as a whole is the reference: the same loss and gradient."""
     import jax.numpy as jnp
 
-    from dfmjax.train import _loss_and_grads_fn, gt_six_maps, make_loss_fn
+    from dfmjax.train_step import _loss_and_grads_fn, gt_six_maps, make_loss_fn
 
     rec = lambda rows: jax.tree_util.tree_map(lambda a: jnp.asarray(a[rows]), dict(bank.records))  # noqa: E731
     rows_m, rows_n = np.array([0, 1, 2]), np.array([3, 0, 1])
