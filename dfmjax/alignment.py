@@ -211,6 +211,12 @@ def search_rotation(model, params, rec: Dict[str, Any], ref_rec: Dict[str, Any],
         (:func:`dfmjax.batching.bank_from_meshes` with ``orient_fn=orientation_tensor``).
       cfg: the search's rounds and loss options.
       ref_feats: the reference's ``(F1, F2)`` features (computed when not given).
+
+    Non-finite losses: in the global round (the identity among the candidates) any
+    non-finite loss raises :class:`DfmError`, since it means the shape's record or the model
+    is broken, not one rotation; in the local rounds a candidate with a non-finite loss
+    is skipped (it can never replace the best rotation so far), and a round whose every
+    candidate is non-finite keeps that rotation.
     """
 
     _check_model(model)

@@ -66,7 +66,8 @@ from dfmjax.datasets import ShapeDataset
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, save_off
 
-__all__ = ["STRESSES", "stress_rng", "rotate", "rigid_scale", "flip", "write_stress_set", "write_stress_sets"]
+__all__ = ["STRESSES", "stress_rng", "rotate", "rigid_scale", "flip", "write_stress_set", "write_stress_sets",
+           "inverse_rotations"]
 
 STRESSES = ("so3", "rigid_scale", "flipped", "resampled")
 MANIFEST = "stress.json"
@@ -287,6 +288,28 @@ def write_stress_set(src_root: str, out_root: str, stress: str, split: str = "te
 def write_stress_sets(src_root: str, out_root: str, stresses: Sequence[str] = STRESSES, **kw) -> List[str]:
     """:func:`write_stress_set` for each of ``stresses``; returns the set folders."""
     return [write_stress_set(src_root, out_root, s, **kw) for s in stresses]
+
+
+def inverse_rotations(set_root: str) -> Dict[str, np.ndarray]:
+    """``{shape name: (3, 3) R^T}``, the inverse of every rotation a stress set's ``stress.json``
+    records (:func:`rotate`); ``{}`` when the folder has no ``stress.json``. Shapes without a
+    rotation are left out (the caller's default is the identity).
+
+    Raises:
+      DfmError: the manifest exists but cannot be read, or a rotation is not 3 x 3.
+    """
+    path = os.path.join(set_root, MANIFEST)
+    manifest = _read_json(path)
+    if manifest is None:
+        return {}
+    try:
+        out = {d["name"]: np.asarray(d["rotation"], np.float64).T for d in manifest["shapes"] if "rotation" in d}
+    except (KeyError, TypeError, ValueError) as e:
+        raise DfmError(f"{path}: not a stress-set manifest ({type(e).__name__}: {e})") from None
+    bad = [n for n, r in out.items() if r.shape != (3, 3)]
+    if bad:
+        raise DfmError(f"{path}: the rotation of {bad[0]} is not 3 x 3")
+    return out
 
 
 def _read_json(path: str) -> Optional[dict]:

@@ -150,15 +150,14 @@ def main(argv):
     from dfmjax.inference import Matcher
     from dfmjax.mesh import load_mesh
     from dfmjax.reporting import code_key
+    from dfmjax.stress_sets import inverse_rotations
 
     reference = load_mesh(FLAGS.reference)
     cfg, params, step = load_params(FLAGS.checkpoint)
     matcher = Matcher(cfg.model, params)
     ds = ShapeDataset(FLAGS.data_root)
-    with open(manifest) as f:
-        shapes = json.load(f)["shapes"]
     oracle = {n: np.eye(3) for n in ds.names}
-    oracle.update({s["name"]: np.asarray(s["rotation"]).T for s in shapes if "rotation" in s})
+    oracle.update(inverse_rotations(FLAGS.data_root))
     cand = read_pairs(os.path.join(FLAGS.data_root, "pairs.txt"))
     sources = list(dict.fromkeys(a for a, _ in cand))
     pairs = cycle_pairs(sources, cand)

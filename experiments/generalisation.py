@@ -184,17 +184,14 @@ def _aligned(ds, pairs, matcher, acfg, root):
 
     from dfmjax.alignment import RotatedDataset, align_meshes, rotation_angle_deg
     from dfmjax.mesh import load_mesh
+    from dfmjax.stress_sets import inverse_rotations
 
     t0 = time.time()
     shapes = sorted({n for p in pairs for n in p})
     found = align_meshes(matcher.model, matcher.params, [ds.mesh(n) for n in shapes], load_mesh(FLAGS.align_to),
                          acfg, progress=FLAGS.progress)
     rots = {n: a.rotation for n, a in zip(shapes, found)}
-    truth = {}
-    manifest = os.path.join(root, "stress.json")
-    if os.path.isfile(manifest):
-        with open(manifest) as f:
-            truth = {d["name"]: np.asarray(d["rotation"]).T for d in json.load(f)["shapes"] if "rotation" in d}
+    truth = inverse_rotations(root)
     info = {"shapes": shapes, "wall_s": round(time.time() - t0, 1), "used_ground_truth": False,
             "rotations": {n: r.tolist() for n, r in rots.items()},
             "loss": {n: a.loss for n, a in zip(shapes, found)},

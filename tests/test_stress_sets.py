@@ -14,7 +14,7 @@ from dfmjax.datasets import ShapeDataset, read_pairs
 from dfmjax.errors import DfmError
 from dfmjax.mesh import _read_off
 from dfmjax.orientation import OrientationWarning
-from dfmjax.stress_sets import STRESSES, write_stress_set
+from dfmjax.stress_sets import STRESSES, inverse_rotations, write_stress_set
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -87,6 +87,21 @@ def test_rigid_transforms(family, sets):
         diag = np.linalg.norm(u.max(0) - u.min(0))
         assert np.linalg.norm(u.mean(0) - v.mean(0)) <= 10 * diag + 1e-6
     assert not np.allclose(rotations[0], rotations[1])  # each shape its own rotation
+    # the manifest's inverse rotations undo the stress: (w - c) R = v - c
+    inv = inverse_rotations(d["so3"])
+    for n in src.split("test"):
+        v, w = src.mesh(n).vertices, so3.mesh(f"{n}__so3").vertices
+        np.testing.assert_allclose((w - w.mean(0)) @ inv[f"{n}__so3"].T, v - v.mean(0), atol=1e-6)
+    assert inverse_rotations(family) == {}  # no stress.json: nothing to undo
+
+
+def test_inverse_rotations_refuses_a_broken_manifest(tmp_path):
+    (tmp_path / "stress.json").write_text('{"shapes": [{"name": "a", "rotation": [[1, 0], [0, 1]]}]}')
+    with pytest.raises(DfmError, match="stress.json.*not 3 x 3"):
+        inverse_rotations(str(tmp_path))
+    (tmp_path / "stress.json").write_text("{not json")
+    with pytest.raises(DfmError, match="stress.json: not a stress-set manifest"):
+        inverse_rotations(str(tmp_path))
 
 
 def test_flipped_files_are_rewound_and_restored_on_load(family, sets):
