@@ -14,6 +14,15 @@ to it). The bound at k = 100 says which of issue 14's targets a k = 100 spectral
 reach at all.
 
     python benchmarks/spectral_bound.py --k 30,100,150,200
+    python benchmarks/spectral_bound.py --involution   # adds the ground truth's own consistency
+
+``--involution`` measures how far the ground-truth self-symmetry is from an involution on
+each shape of those pairs: landmark ``l`` sits at vertex ``x = vts[l]`` and its mirror at
+``sym.vts[l]``; the mirror of that vertex is ``sym.vts[l']`` for the first landmark ``l'``
+with ``vts[l'] = sym.vts[l]`` (rows without such an ``l'`` are left out), and the error is the
+geodesic from it back to ``x`` (x100, every landmark, exact geodesics). It also records how
+many distinct vertices the 5,000 template landmarks land on. It is merged into the same
+JSON (``involution``) and Markdown.
 
 Writes ``benchmarks/results/spectral_bound_val.{json,md}`` (per-pair values in the JSON; the
 Markdown re-rendered from them by ``--render_only``).
@@ -75,6 +84,32 @@ def measure(data_root: str, pairs, ks, n_rows: int = 500, progress: bool = True)
     return out
 
 
+def gt_involution(data_root: str, shapes) -> dict:
+    """``{shape: {"mean", "median", "p90", "rows", "landmarks", "distinct_vertices", "mean_edge"}}``
+    (module docstring; geodesic figures x100, normalised by the square root of the area)."""
+    from dfmjax.datasets import ShapeDataset
+    from dfmjax.geodesic import GeodesicDistances
+
+    ds = ShapeDataset(data_root)
+    out = {}
+    for n in shapes:
+        gt = ds.ground_truth(n, n, "self_symmetry")  # src = vts (landmark vertices), tgt = sym.vts
+        vts, sym = np.asarray(gt.src), np.asarray(gt.tgt)
+        first = {}
+        for lm, v in enumerate(vts):
+            first.setdefault(int(v), lm)
+        ok = np.array([lm for lm in range(len(sym)) if int(sym[lm]) in first])
+        back = sym[[first[int(sym[lm])] for lm in ok]]
+        mesh = ds.mesh(n)
+        geo = GeodesicDistances(mesh, mode="exact", cutoff=0.0)
+        e = 100 * geo.pairwise(vts[ok], back) / geo.sqrt_area
+        edges = np.linalg.norm(mesh.vertices[mesh.faces[:, 0]] - mesh.vertices[mesh.faces[:, 1]], axis=1)
+        out[n] = dict(mean=float(e.mean()), median=float(np.median(e)), p90=float(np.percentile(e, 90)),
+                      rows=int(len(ok)), landmarks=int(len(vts)), distinct_vertices=int(len(first)),
+                      mean_edge=float(100 * edges.mean() / geo.sqrt_area))
+    return out
+
+
 def render(doc: dict) -> list:
     lines = ["# Spectral read-out bound (val split, 12 pairs, 500 landmark rows, x100)", "",
              "The point map read off the ground-truth k x k functional map by nearest neighbours, as "
@@ -87,6 +122,21 @@ def render(doc: dict) -> list:
             m = float(np.mean([r[kind] for r in recs]))
             cells.append(f"{m:.2f}" + (" (above the target)" if m > TARGETS[kind] else ""))
         lines.append(f"| {k} | " + " | ".join(cells) + " |")
+    inv = doc.get("involution")
+    if inv:
+        avg = {f: float(np.mean([v[f] for v in inv.values()])) for f in ("mean", "median", "p90", "distinct_vertices",
+                                                                        "mean_edge")}
+        lines += ["", f"**The ground truth's own self-symmetry** (`--involution`, {len(inv)} shapes of these pairs, "
+                  "every landmark): the ground-truth mirror applied twice lands "
+                  f"{avg['mean']:.2f} from where it started on average (median {avg['median']:.2f}, 90th "
+                  f"percentile {avg['p90']:.2f}; the mean edge is {avg['mean_edge']:.2f} in the same units), and "
+                  f"the 5,000 template landmarks fall on {avg['distinct_vertices']:.0f} distinct vertices a shape. "
+                  "The symmetric and self-symmetry ground truth carries vertex-level noise of that size, which "
+                  "no vertex-to-vertex map can follow.", "",
+                  "| shape | mean | median | p90 | rows | distinct vertices | mean edge |", "|---|---|---|---|---|---|---|"]
+        for n, v in inv.items():
+            lines.append(f"| {n} | {v['mean']:.2f} | {v['median']:.2f} | {v['p90']:.2f} | {v['rows']} | "
+                         f"{v['distinct_vertices']} | {v['mean_edge']:.2f} |")
     return lines
 
 
@@ -96,12 +146,18 @@ def main():
     ap.add_argument("--k", default="30,100,150,200", help="basis sizes, comma-separated")
     ap.add_argument("--records", default=os.path.join(RES, "refine_ablation.json.records"))
     ap.add_argument("--render_only", action="store_true", help="re-render the Markdown from the committed JSON")
+    ap.add_argument("--involution", action="store_true",
+                    help="measure the ground truth's own self-symmetry consistency into the committed JSON")
     ap.add_argument("--noprogress", action="store_true")
     a = ap.parse_args()
     path = os.path.join(RES, "spectral_bound_val.json")
-    if a.render_only:
+    if a.render_only or a.involution:
         with open(path) as f:
             doc = json.load(f)
+        if a.involution:
+            shapes = sorted({n for p in doc["pairs"] for n in p})
+            doc["involution"] = gt_involution(a.data_root, shapes)
+            doc["involution_command"] = "python benchmarks/spectral_bound.py --involution"
     else:
         try:
             ks = [int(x) for x in a.k.split(",") if x]
