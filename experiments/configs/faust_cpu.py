@@ -1,6 +1,7 @@
 """FAUST_r on this 2-core CPU: the paper's protocol (k=30, lambda=1e-3, 4 pairs/step,
 Adam 1e-3 -> 1e-4, vertical-axis rotation + scaling augmentation) with the DiffusionNet
-CPU backbone and a step budget (2,000) that fits about an hour here."""
+CPU backbone and a step budget (2,000) that fits in under an hour here (about 37 min at the
+0.9 steps/s of benchmarks/results/train_speed.json)."""
 
 from dfmjax.model import ModelConfig
 from dfmjax.train import TrainConfig
