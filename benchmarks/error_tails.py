@@ -39,7 +39,7 @@ def summary(e: np.ndarray) -> dict:
 
 
 def measure(data_root: str, checkpoint: str, pairs, step: int) -> list:
-    from scipy.spatial import cKDTree
+    from spectral_bound import gt_readout
 
     from dfmjax.datasets import ShapeDataset, landmark_subset
     from dfmjax.geodesic import GeodesicDistances
@@ -57,8 +57,7 @@ def measure(data_root: str, checkpoint: str, pairs, step: int) -> list:
         for kind, name in MAPS:
             t = a if kind == "self_symmetry" else b
             gt = ds.ground_truth(a, t, kind, rows=rows)
-            C_ta = ds.gt_fmap(t, a, kind, 100)
-            bound = cKDTree(ds.basis(t, 100).evecs[:, :100] @ C_ta.T).query(ds.basis(a, 100).evecs[:, :100])[1]
+            bound = gt_readout(ds, a, t, kind, 100)
             rec[kind] = {"refined": summary(100 * landmark_errors(res.refined[name], gt, geo[t])),
                          "bound": summary(100 * landmark_errors(bound, gt, geo[t]))}
         out.append(rec)

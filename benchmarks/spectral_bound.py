@@ -55,9 +55,18 @@ def ablation_pairs(records_dir: str):
     return [tuple(f[: -len(".json")].split("__")) for f in sorted(os.listdir(records_dir)) if f.endswith(".json")]
 
 
+def gt_readout(ds, a: str, t: str, kind: str, k: int) -> np.ndarray:
+    """``p2p_at (n_a,)``: the point map a -> t read off the ground-truth ``k x k`` map of
+    ``kind`` by nearest neighbours, as ZoomOut's last step reads off its own map."""
+    from scipy.spatial import cKDTree
+
+    C_ta = ds.gt_fmap(t, a, kind, k)  # (k, k): functions on t -> functions on a
+    emb_t = ds.basis(t, k).evecs[:, :k] @ C_ta.T
+    return cKDTree(emb_t).query(ds.basis(a, k).evecs[:, :k])[1]
+
+
 def measure(data_root: str, pairs, ks, n_rows: int = 500, progress: bool = True):
     """``{k: [{"source", "target", kind: error x100, ...}, ...]}``."""
-    from scipy.spatial import cKDTree
     from tqdm import tqdm
 
     from dfmjax.datasets import ShapeDataset, landmark_subset
@@ -75,9 +84,7 @@ def measure(data_root: str, pairs, ks, n_rows: int = 500, progress: bool = True)
             row = {"source": a, "target": b}
             for kind in KINDS:
                 t = a if kind == "self_symmetry" else b
-                C_ta = ds.gt_fmap(t, a, kind, k)  # (k, k): functions on t -> functions on a
-                emb_t = ds.basis(t, k).evecs[:, :k] @ C_ta.T
-                p2p_at = cKDTree(emb_t).query(ds.basis(a, k).evecs[:, :k])[1]
+                p2p_at = gt_readout(ds, a, t, kind, k)
                 gt = ds.ground_truth(a, t, kind, rows=rows)
                 row[kind] = float(100 * landmark_errors(p2p_at, gt, geo[t]).mean())
             out[k].append(row)

@@ -186,12 +186,12 @@ def _aligned(ds, pairs, matcher, acfg, root):
     from dfmjax.mesh import load_mesh
     from dfmjax.stress_sets import inverse_rotations
 
+    truth = inverse_rotations(root)  # read first: a broken manifest fails before the search
     t0 = time.time()
     shapes = sorted({n for p in pairs for n in p})
     found = align_meshes(matcher.model, matcher.params, [ds.mesh(n) for n in shapes], load_mesh(FLAGS.align_to),
                          acfg, progress=FLAGS.progress)
     rots = {n: a.rotation for n, a in zip(shapes, found)}
-    truth = inverse_rotations(root)
     info = {"shapes": shapes, "wall_s": round(time.time() - t0, 1), "used_ground_truth": False,
             "rotations": {n: r.tolist() for n, r in rots.items()},
             "loss": {n: a.loss for n, a in zip(shapes, found)},
