@@ -435,6 +435,8 @@ EXTRA_LEARNED = (
     ("Ours, no labels (unsupervised, mirror branch; trained on 000-069)", "faust_unsup_mirror_test380.json"),
     ("Ours, WKS input, feature-guided ZoomOut (w = 0.5, step 5: chosen on validation)",
      "faust_wks_fg05s5_test380.json"),
+    ("Ours, WKS input, feature-guided ZoomOut with involutive self maps, symmetric = direct o self "
+     "(validation's best by 1-3%; not shipped)", "faust_wks_fg05s5_sd_test380.json"),
 )
 
 

@@ -50,6 +50,11 @@ flags.DEFINE_integer("zoomout_step", 1, "ZoomOut's basis increment.")
 flags.DEFINE_float("feature_weight", 0.0, "Feature-guided ZoomOut: weight of the network's per-vertex features in "
                    "every point-map step (RefineConfig.feature_weight; 0: the paper's ZoomOut; 0.5 chosen on "
                    "validation, benchmarks/results/refine_ablation.md).")
+flags.DEFINE_bool("involutive_self", False, "Keep the self-symmetry maps involutions while refining them "
+                  "(dfmjax.refine.RefineConfig.involutive_self).")
+flags.DEFINE_enum("symmetric", "zoomout", ["zoomout", "direct_then_self", "self_then_direct"],
+                  "The symmetric maps: refined on their own (zoomout, the paper) or composed from the refined "
+                  "direct and self-symmetry maps (RefineConfig.symmetric).")
 flags.DEFINE_integer("max_pairs", 0, "Evaluate only the first N pairs (0: all).")
 flags.DEFINE_integer("workers", 1, "Processes for exact geodesic rows.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
@@ -140,7 +145,8 @@ def main(argv):
     from dfmjax.refine import RefineConfig
 
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step,
-                      refinement=RefineConfig(feature_weight=FLAGS.feature_weight))
+                      refinement=RefineConfig(feature_weight=FLAGS.feature_weight,
+                                              involutive_self=FLAGS.involutive_self, symmetric=FLAGS.symmetric))
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
     records = FLAGS.out + ".partial"  # per-pair records: a rerun after an interruption resumes from them
     written = []

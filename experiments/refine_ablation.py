@@ -22,6 +22,9 @@ differences are paired. The variants are :class:`dfmjax.refine.RefineConfig` s:
   bijective             each map refined with its inverse (zoomout_bijective)
   features<w>[_step5]   feature-guided ZoomOut: the network's per-vertex features, weight w
                         (0.35, 0.5, 0.7), in every point-map step (RefineConfig.feature_weight)
+  features05_step5_invself / _sym_ds / _sym_sd
+                        feature-guided, with the self maps kept involutions / and the symmetric
+                        maps composed from the refined direct and self maps (both orders)
 
 The default ``--variants`` are the first five; the variants share every ZoomOut they
 have in common (``refine_six(memo=...)``), and "seconds" is the time of the ZoomOuts a
@@ -76,6 +79,11 @@ def variants():
         "features05": RefineConfig(feature_weight=0.5),
         "features05_step5_k150": RefineConfig(k_end=150, step=5, feature_weight=0.5),
         "features05_step5_k200": RefineConfig(k_end=200, step=5, feature_weight=0.5),
+        "features05_step5_invself": RefineConfig(step=5, feature_weight=0.5, involutive_self=True),
+        "features05_step5_sym_ds": RefineConfig(step=5, feature_weight=0.5, involutive_self=True,
+                                                symmetric="direct_then_self"),
+        "features05_step5_sym_sd": RefineConfig(step=5, feature_weight=0.5, involutive_self=True,
+                                                symmetric="self_then_direct"),
     }
 
 
