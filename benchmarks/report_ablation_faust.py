@@ -63,9 +63,9 @@ def main():
     trip = lambda d: "–" if not d else " / ".join(f(d.get(k)) for k in KINDS)  # noqa: E731
     doc = {"training": {}, "refinement": None,
            "not_measured": {
-               "steps_10000": "the paper's 10,000 steps (faust_wks_10k) until that run finishes: about 3 h at ~1.1 s a "
-                              "step on this 2-core CPU, resumed across sessions from its committed checkpoint; its "
-                              "row appears above with its first validation (every 1,000 steps)",
+               "steps_10000": "the paper's 10,000 steps (faust_wks_10k) until that run finishes: about 3.5 h at "
+                              "0.75-0.9 steps/s on this 2-core CPU, resumed across sessions from its committed "
+                              "checkpoint; its row above shows its latest validation (every 1,000 steps)",
                "larger_presets": "DiffusionNet 'paper' / KPConv presets: not trained here (CPU time)",
                "input_xyz_vs_wks": "the xyz model (benchmarks/checkpoints/faust) was trained on 000-079, "
                                    "which holds the validation shapes: it has no validation figure to compare",
