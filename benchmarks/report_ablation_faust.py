@@ -9,7 +9,9 @@ Reads, without running anything:
   rows, logged every 250 steps, for the training levers (branches, labels);
 * ``benchmarks/results/refine_ablation.json`` (``experiments/refine_ablation.py``) for the
   refinement levers (ZoomOut per map against the symmetry-aware variants) on 12 validation
-  pairs.
+  pairs;
+* ``benchmarks/results/refine_10k_*.json``: the same 12 pairs refined from faust_wks_10k's
+  checkpoints (the schedule lever after refinement).
 The test split is not read.
 """
 
@@ -38,6 +40,9 @@ TRAINING_ROWS = {
     "faust_wks_10k": "faust_wks on the paper's schedule: 10,000 steps (lr 1e-3 -> 1e-4 over all of them)",
 }
 COMMON_STEP = 500
+# refine_ablation.py outputs for faust_wks_10k's checkpoints, compared with faust_wks on this variant
+SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final")
+SCHEDULE_VARIANT = "features05_step5"
 
 
 def _run(run):
@@ -63,9 +68,6 @@ def main():
     trip = lambda d: "–" if not d else " / ".join(f(d.get(k)) for k in KINDS)  # noqa: E731
     doc = {"training": {}, "refinement": None,
            "not_measured": {
-               "steps_10000": "the paper's 10,000 steps (faust_wks_10k) until that run finishes: about 3.5 h at "
-                              "0.75-0.9 steps/s on this 2-core CPU, resumed across sessions from its committed "
-                              "checkpoint; its row above shows its latest validation (every 1,000 steps)",
                "larger_presets": "DiffusionNet 'paper' / KPConv presets: not trained here (CPU time)",
                "input_xyz_vs_wks": "the xyz model (benchmarks/checkpoints/faust) was trained on 000-079, "
                                    "which holds the validation shapes: it has no validation figure to compare",
@@ -100,6 +102,32 @@ def main():
                 f"{100 * (r[k] / base[k] - 1):+.1f}%" for k in KINDS)
             lines.append(f"| {v} | {f(r['direct'])} | {f(r['symmetric'])} | {f(r['self_symmetry'])} | {rel} |")
         lines += ["", f"From `{ra['command']}` (per-pair records: `refine_ablation.json.records/`)."]
+    # the schedule lever after refinement: faust_wks_10k's checkpoints on the same 12 pairs and variant
+    sched = []
+    for name in SCHEDULE_REFINED:
+        q = os.path.join(RES, f"{name}.json")
+        if doc["refinement"] and os.path.isfile(q):
+            rs = json.load(open(q))
+            if SCHEDULE_VARIANT in rs["rows"]:
+                sched.append((name, rs))
+    if sched:
+        ref = doc["refinement"]["rows"][SCHEDULE_VARIANT]
+        doc["schedule_refined"] = {"variant": SCHEDULE_VARIANT, "faust_wks": {k: ref[k] for k in KINDS},
+                                   "rows": {n: {"checkpoint": rs["checkpoint"], "raw": rs["raw"],
+                                                "refined": {k: rs["rows"][SCHEDULE_VARIANT][k] for k in KINDS},
+                                                "command": rs["command"]} for n, rs in sched}}
+        lines += ["", f"## The schedule lever after refinement ({SCHEDULE_VARIANT}, the same 12 pairs)", "",
+                  "| checkpoint | raw | refined | refined vs faust_wks (2,000 steps) |", "|---|---|---|---|",
+                  f"| `{ra['checkpoint']}` (2,000 steps) | {trip(ra['raw'])} | {trip(ref)} | – |"]
+        for n, rs in sched:
+            r = rs["rows"][SCHEDULE_VARIANT]
+            rel = " / ".join(f"{100 * (r[k] / ref[k] - 1):+.1f}%" for k in KINDS)
+            run = os.path.basename(rs["checkpoint"].rstrip("/"))  # a workdir means its latest checkpoint
+            at = f" (step {doc['training'][run]['steps_run']})" if run in doc["training"] else ""
+            lines.append(f"| `{rs['checkpoint']}`{at} | {trip(rs['raw'])} | {trip(r)} | {rel} |")
+        lines += ["", "Records: `<name>.json.records/` beside each of " +
+                  ", ".join(f"`{n}.json`" for n, _ in sched) + " (made by `experiments/refine_ablation.py`, "
+                  "commands in the JSON)."]
     lines += ["", "Not measured: " + "; ".join(f"{k} ({v})" for k, v in doc["not_measured"].items())]
     write_report(RES, "ablation_faust", doc, lines)
 

@@ -208,6 +208,10 @@ def main():
         lines += ["", "Training (validation split tr_reg_070-079, 8 pairs, raw maps, ground truth read for scoring "
                       "only): step: direct / symmetric / self-symmetry", ""]
         for n, t in curves:
+            if not t["val_curve"]:
+                lines.append(f"- {n} ({t['steps']} steps, {t['wall_s'] / 60:.0f} min): no validation during "
+                             "training (its config sets no validation split)")
+                continue
             pts = ", ".join(f"{v['step']}: {f(v['val'].get('direct'))} / {f(v['val'].get('symmetric'))} / "
                             f"{f(v['val'].get('self_symmetry'))}" for v in t["val_curve"])
             lines.append(f"- {n} ({t['steps']} steps, {t['wall_s'] / 60:.0f} min): {pts}")
