@@ -437,6 +437,8 @@ EXTRA_LEARNED = (
      "faust_wks_fg05s5_test380.json"),
     ("Ours, WKS input, feature-guided ZoomOut with involutive self maps, symmetric = direct o self "
      "(validation's best by 1-3%; not shipped)", "faust_wks_fg05s5_sd_test380.json"),
+    ("Ours, WKS input, the paper's 10,000 steps (trained on 000-069), feature-guided ZoomOut (w = 0.5, step 5)",
+     "faust_wks10k_fg05s5_test380.json"),
 )
 
 
