@@ -131,3 +131,23 @@ def test_config_argument_selects_an_ablation_and_refuses_unknown_ones():
         load_config_file(os.path.join(cfgs, "faust_unsup_ablation.py:nope"))
     with pytest.raises(DfmError, match="faust_wks.py:x.*takes no argument"):
         load_config_file(os.path.join(cfgs, "faust_wks.py:x"))
+
+
+def test_every_config_loads_and_derived_configs_change_only_what_they_say():
+    """Each experiments/configs/*.py builds a TrainConfig; the configs derived from faust_wks.py
+    differ from it only in the fields their docstrings name (steps; the split)."""
+    import dataclasses
+    import glob
+
+    from dfmjax.cli import load_config_file
+    from dfmjax.train import TrainConfig
+
+    cfgs = os.path.join(REPO, "experiments", "configs")
+    loaded = {os.path.basename(p): load_config_file(p) for p in sorted(glob.glob(os.path.join(cfgs, "*.py")))}
+    assert loaded and all(isinstance(c, TrainConfig) for c in loaded.values())
+    base = loaded["faust_wks.py"]
+    assert base.split == "fit" and base.val_split == "val"
+    assert dataclasses.replace(loaded["faust_wks_10k.py"], steps=base.steps) == base
+    full = loaded["faust_wks_full.py"]
+    assert (full.split, full.val_split, full.n_val_pairs) == ("train", "", 0)
+    assert dataclasses.replace(full, split="fit", val_split="val", n_val_pairs=base.n_val_pairs) == base
