@@ -439,6 +439,8 @@ EXTRA_LEARNED = (
      "(validation's best by 1-3%; not shipped)", "faust_wks_fg05s5_sd_test380.json"),
     ("Ours, WKS input, the paper's 10,000 steps (trained on 000-069), feature-guided ZoomOut (w = 0.5, step 5)",
      "faust_wks10k_fg05s5_test380.json"),
+    ("Ours, WKS input, faust_wks's settings retrained on all of 000-079, feature-guided ZoomOut (w = 0.5, step 5)",
+     "faust_wks_full_fg05s5_test380.json"),
 )
 
 
