@@ -23,7 +23,7 @@ The same work on both sides, from the same start:
   landmarks (not the geodesic metric of the tables).
 
 Each implementation runs in a CHILD process of its own (this script with
-``--child``), so its peak resident memory (``ru_maxrss``: the interpreter, its
+``--child``), so its peak resident memory (``VmHWM``: the interpreter, its
 libraries, the bases and the run) is its alone; pyFM's child is stopped at
 ``--pyfm_timeout`` seconds, recorded as ``pyfm_s: null`` with the limit.
 ``step`` defaults to 10 (7 iterations, as bench_zoomout_memory.py; ``--step 1``
@@ -59,7 +59,17 @@ from _subdivide import subdivide  # noqa: E402
 
 
 def _peak_rss_gb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0**2  # Linux: KiB
+    """This process's own peak resident memory, GB. Linux's ``ru_maxrss`` survives ``exec``, so
+    in a child it is at least the parent's size at the fork (which holds every subdivided mesh);
+    ``VmHWM`` of ``/proc/self/status`` belongs to the exec'd image alone, so it is read first."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0**2  # kB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0**2  # KiB on Linux
 
 
 def _child(who: str, npz: str, out: str, k_end: int, step: int, chunk: int) -> None:
@@ -159,7 +169,7 @@ def main(argv=None):
             f"ZoomOut {a.k_start}->{a.k_end} step {a.step} ({nit} iterations + the final point map) between "
             f"{sa} and {sb} subdivided s^2-fold, from the ground-truth map at k={a.init_k}; dfmjax.zoomout "
             "(AOT-compiled, compile timed apart) vs pyFM zoomout_refine with A2=mass, each in its own child "
-            "process (peak RSS = that process's ru_maxrss)"
+            "process (peak RSS = that process's own VmHWM)"
         ),
         settings=dict(shapes=a.shapes, factors=a.factors, k_start=a.k_start, k_end=a.k_end, step=a.step,
                       init_k=a.init_k, chunk=a.chunk, pyfm_timeout_s=a.pyfm_timeout),
