@@ -66,6 +66,7 @@ def main():
 
     f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     trip = lambda d: "–" if not d else " / ".join(f(d.get(k)) for k in KINDS)  # noqa: E731
+    rel = lambda r, ref: " / ".join(f"{100 * (r[k] / ref[k] - 1):+.1f}%" for k in KINDS)  # noqa: E731
     doc = {"training": {}, "refinement": None,
            "not_measured": {
                "larger_presets": "DiffusionNet 'paper' / KPConv presets: not trained here (CPU time)",
@@ -98,18 +99,16 @@ def main():
                       f"`{ra['checkpoint']}`, raw maps {trip(ra['raw'])})", "",
                   "| refinement | direct | symmetric | self-symmetry | vs ZoomOut per map |", "|---|---|---|---|---|"]
         for v, r in ra["rows"].items():
-            rel = "–" if v == "zoomout" or not base else " / ".join(
-                f"{100 * (r[k] / base[k] - 1):+.1f}%" for k in KINDS)
-            lines.append(f"| {v} | {f(r['direct'])} | {f(r['symmetric'])} | {f(r['self_symmetry'])} | {rel} |")
+            vs = "–" if v == "zoomout" or not base else rel(r, base)
+            lines.append(f"| {v} | {f(r['direct'])} | {f(r['symmetric'])} | {f(r['self_symmetry'])} | {vs} |")
         lines += ["", f"From `{ra['command']}` (per-pair records: `refine_ablation.json.records/`)."]
     # the schedule lever after refinement: faust_wks_10k's checkpoints on the same 12 pairs and variant
     sched = []
-    for name in SCHEDULE_REFINED:
+    for name in SCHEDULE_REFINED if doc["refinement"] else ():
         q = os.path.join(RES, f"{name}.json")
-        if doc["refinement"] and os.path.isfile(q):
-            rs = json.load(open(q))
-            if SCHEDULE_VARIANT in rs["rows"]:
-                sched.append((name, rs))
+        rs = json.load(open(q)) if os.path.isfile(q) else None
+        if rs and SCHEDULE_VARIANT in rs["rows"]:
+            sched.append((name, rs))
     if sched:
         ref = doc["refinement"]["rows"][SCHEDULE_VARIANT]
         doc["schedule_refined"] = {"variant": SCHEDULE_VARIANT, "faust_wks": {k: ref[k] for k in KINDS},
@@ -121,10 +120,9 @@ def main():
                   f"| `{ra['checkpoint']}` (2,000 steps) | {trip(ra['raw'])} | {trip(ref)} | – |"]
         for n, rs in sched:
             r = rs["rows"][SCHEDULE_VARIANT]
-            rel = " / ".join(f"{100 * (r[k] / ref[k] - 1):+.1f}%" for k in KINDS)
             run = os.path.basename(rs["checkpoint"].rstrip("/"))  # a workdir means its latest checkpoint
             at = f" (step {doc['training'][run]['steps_run']})" if run in doc["training"] else ""
-            lines.append(f"| `{rs['checkpoint']}`{at} | {trip(rs['raw'])} | {trip(r)} | {rel} |")
+            lines.append(f"| `{rs['checkpoint']}`{at} | {trip(rs['raw'])} | {trip(r)} | {rel(r, ref)} |")
         lines += ["", "Records: `<name>.json.records/` beside each of " +
                   ", ".join(f"`{n}.json`" for n, _ in sched) + " (made by `experiments/refine_ablation.py`, "
                   "commands in the JSON)."]
