@@ -7,6 +7,26 @@ import platform
 import sys
 
 
+def peak_rss_gb() -> float:
+    """This process's own peak resident memory, GB.
+
+    ``VmHWM`` of ``/proc/self/status`` belongs to the running image alone. Linux's
+    ``ru_maxrss`` survives ``exec`` (a child started by fork + exec reports at least the
+    parent's size at the fork), and ``RUSAGE_CHILDREN`` is the largest of all waited-for
+    children, so neither measures one child; ``ru_maxrss`` is only the fallback where
+    ``/proc`` is missing."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0**2  # kB
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0**2  # KiB on Linux
+
+
 def run_info() -> dict:
     """Command line, time, versions, machine and load average of this run."""
     import jax

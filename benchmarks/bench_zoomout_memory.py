@@ -3,11 +3,11 @@
 The two shapes are refined by edge trisection (every edge cut in three, one
 new vertex per face: 5,000 -> ~45,000 vertices, geometry unchanged), their
 k = 100 bases are computed with :func:`dfmjax.spectral.laplacian_basis` in a
-CHILD process (so the eigensolver's memory is reported separately, and the
-bases land in the on-disk cache), then this process loads them and runs
-:func:`dfmjax.zoomout.zoomout` from the identity map at k_start. Peak resident
-memory comes from ``resource.getrusage`` (``ru_maxrss``: this process, which
-also holds JAX and the bases; children: the eigensolves).
+CHILD process, bypassing the on-disk cache so that a real eigensolve is measured
+(the eigensolver's memory is reported separately), then this process receives
+them and runs :func:`dfmjax.zoomout.zoomout` from the identity map at k_start.
+Peak resident memory is each process's own ``VmHWM`` (this process, which also
+holds JAX and the bases; the child: the two eigensolves, one after the other).
 
 The nearest-neighbour search is chunked, so the peak does not depend on the
 number of iterations; by default the schedule is 30 -> 100 in steps of 10 to
@@ -15,8 +15,8 @@ keep the run short (``--step 1`` runs the full schedule; it takes ~10x longer).
 
     python benchmarks/bench_zoomout_memory.py
 
-Writes ``benchmarks/results/zoomout_memory.json``. Slow: the two eigensolves
-take minutes the first time (cached afterwards).
+Writes ``benchmarks/results/zoomout_memory.json``. The two eigensolves take about a
+minute each on a 2-core CPU.
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ import json
 import multiprocessing as mp
 import os
 import platform
-import resource
 import sys
 import time
 
@@ -37,7 +36,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 
-from _common import run_info, write_result  # noqa: E402
+from _common import peak_rss_gb, run_info, write_result  # noqa: E402
 from _subdivide import subdivide  # noqa: E402
 
 
@@ -50,16 +49,13 @@ def _refined_mesh(path: str, name: str):
 
 
 def _basis_child(args):
+    """Eigensolve one refined shape, uncached: (seconds, the Basis, this child's peak RSS in GB)."""
     path, name, k = args
     from dfmjax.spectral import laplacian_basis
 
     t0 = time.time()
-    b = laplacian_basis(_refined_mesh(path, name), k)
-    return time.time() - t0, b.evecs.shape[0]
-
-
-def rss_mb(who=resource.RUSAGE_SELF) -> float:
-    return resource.getrusage(who).ru_maxrss / 1024.0  # Linux: KiB
+    b = laplacian_basis(_refined_mesh(path, name), k, use_cache=False)
+    return time.time() - t0, b, peak_rss_gb()
 
 
 def main(argv=None):
@@ -77,27 +73,28 @@ def main(argv=None):
     d = os.path.join(a.data_root, "FAUST_r", "vtx_5k")
     paths = [os.path.join(d, s + ".off") for s in a.shapes]
 
-    # 1. Eigensolves in a child process (one at a time), cached on disk.
+    # 1. Eigensolves in a child process (one after the other), not read from the cache.
     t0 = time.time()
     with mp.get_context("spawn").Pool(1) as pool:
         child = pool.map(_basis_child, [(pth, s, a.k_end) for pth, s in zip(paths, a.shapes)])
     basis_s = time.time() - t0
-    child_rss = rss_mb(resource.RUSAGE_CHILDREN)
-    print(f"bases: {[c[1] for c in child]} vertices, {basis_s:.1f}s, child peak RSS {child_rss:.0f} MB", flush=True)
+    child_rss = max(c[2] for c in child) * 1024.0
+    print(f"bases: {[c[1].evecs.shape[0] for c in child]} vertices, {basis_s:.1f}s, child peak RSS {child_rss:.0f} MB",
+          flush=True)
 
     # 2. This process: JAX + cached bases + ZoomOut.
     import jax
     import jax.numpy as jnp
 
     from dfmjax.pointmaps import DEFAULT_CHUNK
-    from dfmjax.spectral import laplacian_basis
     from dfmjax.zoomout import zoomout, zoomout_flops
 
     if a.chunk is None:
         a.chunk = DEFAULT_CHUNK
-    meshes = [_refined_mesh(pth, s) for pth, s in zip(paths, a.shapes)]
-    ba, bb = [laplacian_basis(m, a.k_end) for m in meshes]
-    rss_before = rss_mb()
+    ba, bb = [c[1] for c in child]
+    eig_s = [c[0] for c in child]
+    del child
+    rss_before = peak_rss_gb() * 1024.0
     C0 = jnp.eye(a.k_start, dtype=jnp.float32)
     ea, eb, mb = jnp.asarray(ba.evecs, jnp.float32), jnp.asarray(bb.evecs, jnp.float32), jnp.asarray(bb.mass, jnp.float32)
     t0 = time.time()
@@ -108,7 +105,7 @@ def main(argv=None):
     C, p2p = zoomout(C0, ea, eb, k_end=a.k_end, step=a.step, mass_b=mb, chunk=a.chunk)
     p2p.block_until_ready()
     run_s = time.time() - t0
-    peak = rss_mb()
+    peak = peak_rss_gb() * 1024.0
     n_a, n_b = ba.evecs.shape[0], bb.evecs.shape[0]
     flops = zoomout_flops(n_a, n_b, a.k_start, a.k_start, a.k_end, a.step)
     # Sanity: the refined self-consistent map is a valid index array.
@@ -125,7 +122,7 @@ def main(argv=None):
         under_target=bool(peak / 1024.0 < 4.0),
         eigensolve_child_peak_rss_mb=child_rss,
         eigensolve_s=basis_s,
-        eigensolve_s_per_shape=[c[0] for c in child],
+        eigensolve_s_per_shape=eig_s,
         zoomout_first_call_s=first_s,
         zoomout_s=run_s,
         zoomout_gflops=flops / run_s / 1e9,

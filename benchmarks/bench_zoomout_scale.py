@@ -42,7 +42,6 @@ import argparse
 import datetime
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -54,22 +53,8 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 
-from _common import run_info, write_result  # noqa: E402
+from _common import peak_rss_gb, run_info, write_result  # noqa: E402
 from _subdivide import subdivide  # noqa: E402
-
-
-def _peak_rss_gb() -> float:
-    """This process's own peak resident memory, GB. Linux's ``ru_maxrss`` survives ``exec``, so
-    in a child it is at least the parent's size at the fork (which holds every subdivided mesh);
-    ``VmHWM`` of ``/proc/self/status`` belongs to the exec'd image alone, so it is read first."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024.0**2  # kB
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0**2  # KiB on Linux
 
 
 def _child(who: str, npz: str, out: str, k_end: int, step: int, chunk: int) -> None:
@@ -100,7 +85,7 @@ def _child(who: str, npz: str, out: str, k_end: int, step: int, chunk: int) -> N
         t0 = time.perf_counter()
         C, p2p = zoomout_refine(C0, ea, eb, nit=nit, step=step, A2=sp.diags(mb), return_p2p=True, verbose=False)
         rec["run_s"] = time.perf_counter() - t0
-    rec["peak_rss_gb"] = _peak_rss_gb()
+    rec["peak_rss_gb"] = peak_rss_gb()
     np.savez(out + ".npz", C=np.asarray(C), p2p=np.asarray(p2p))
     with open(out, "w") as fh:
         json.dump(rec, fh)
