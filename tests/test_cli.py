@@ -135,7 +135,7 @@ def test_config_argument_selects_an_ablation_and_refuses_unknown_ones():
 
 def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     """Each experiments/configs/*.py builds a TrainConfig; the configs derived from faust_wks.py
-    differ from it only in the fields their docstrings name (steps; the split)."""
+    differ from it only in the fields their docstrings name (steps; the split; the preset)."""
     import dataclasses
     import glob
 
@@ -151,3 +151,19 @@ def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     full = loaded["faust_wks_full.py"]
     assert (full.split, full.val_split, full.n_val_pairs) == ("train", "", 0)
     assert dataclasses.replace(full, split="fit", val_split="val", n_val_pairs=base.n_val_pairs) == base
+    large = loaded["faust_wks_large.py"]
+    assert dict(large.model.backbone_cfg) == {**dict(base.model.backbone_cfg), "preset": "cpu_large"}
+    assert dataclasses.replace(large, model=base.model) == base
+
+
+def test_evaluate_symmetric_flag_lists_exactly_the_refiners_modes():
+    """evaluate.py spells --symmetric's choices out (its flags load without JAX); they must be
+    dfmjax.refine.SYMMETRIC_MODES, in order, or a new mode would be refused at the command line."""
+    import re
+
+    from dfmjax.refine import SYMMETRIC_MODES
+
+    _, out, err = _run("evaluate.py", "--helpfull")  # absl exits 1 after printing the help
+    m = re.search(r"--symmetric: <([^>]*)>", out + err)
+    assert m, "no --symmetric enum in evaluate.py --helpfull"
+    assert tuple(m.group(1).split("|")) == SYMMETRIC_MODES
