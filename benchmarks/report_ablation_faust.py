@@ -11,7 +11,10 @@ Reads, without running anything:
   refinement levers (ZoomOut per map against the symmetry-aware variants) on 12 validation
   pairs;
 * ``benchmarks/results/refine_10k_*.json``: the same 12 pairs refined from faust_wks_10k's
-  checkpoints (the schedule lever after refinement).
+  checkpoints (the schedule lever after refinement);
+* ``benchmarks/results/consensus_val.json`` (``experiments/consensus_ablation.py``): every
+  ordered pair of the validation split refined, then each map re-chosen from its routes
+  through the split's other shapes (a collection-level lever).
 The test split is not read.
 """
 
@@ -67,6 +70,7 @@ def main():
     f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     trip = lambda d: "–" if not d else " / ".join(f(d.get(k)) for k in KINDS)  # noqa: E731
     rel = lambda r, ref: " / ".join(f"{100 * (r[k] / ref[k] - 1):+.1f}%" for k in KINDS)  # noqa: E731
+    row = lambda name, r, vs: f"| {name} | " + " | ".join(f(r[k]) for k in KINDS) + f" | {vs} |"  # noqa: E731
     doc = {"training": {}, "refinement": None,
            "not_measured": {
                "larger_presets": "DiffusionNet 'paper' / KPConv presets: not trained here (CPU time)",
@@ -100,7 +104,7 @@ def main():
                   "| refinement | direct | symmetric | self-symmetry | vs ZoomOut per map |", "|---|---|---|---|---|"]
         for v, r in ra["rows"].items():
             vs = "–" if v == "zoomout" or not base else rel(r, base)
-            lines.append(f"| {v} | {f(r['direct'])} | {f(r['symmetric'])} | {f(r['self_symmetry'])} | {vs} |")
+            lines.append(row(v, r, vs))
         lines += ["", f"From `{ra['command']}` (per-pair records: `refine_ablation.json.records/`)."]
     # the schedule lever after refinement: faust_wks_10k's checkpoints on the same 12 pairs and variant
     sched = []
@@ -126,6 +130,22 @@ def main():
         lines += ["", "Records: `<name>.json.records/` beside each of " +
                   ", ".join(f"`{n}.json`" for n, _ in sched) + " (made by `experiments/refine_ablation.py`, "
                   "commands in the JSON)."]
+    q = os.path.join(RES, "consensus_val.json")
+    if os.path.isfile(q):
+        cs = json.load(open(q))
+        base = cs["rows"][cs["rounds"][0]]
+        doc["consensus"] = {"source": "consensus_val.json", "rows": cs["rows"], "command": cs["command"],
+                            "maps_command": cs.get("maps_command")}
+        lines += ["", f"## Collection consensus ({base['n_pairs']} ordered pairs and {base['n_shapes']} shapes of the "
+                      f"{cs['split']} split, {cs['n_landmarks']} landmark rows)", "",
+                  "Each refined map re-chosen per vertex as the medoid of its routes through the split's other "
+                  "shapes (`dfmjax.consensus`): transductive, it reads every other map of the collection.", "",
+                  "| maps | direct | symmetric | self-symmetry | vs the maps |", "|---|---|---|---|---|"]
+        for name, r in cs["rows"].items():
+            vs = "–" if name == cs["rounds"][0] else rel(r, base)
+            lines.append(row(name, r, vs))
+        lines += ["", f"Maps from `{cs.get('maps_command')}`; consensus and scores from `{cs['command']}` "
+                      "(per-pair records in `consensus_val.json`)."]
     lines += ["", "Not measured: " + "; ".join(f"{k} ({v})" for k, v in doc["not_measured"].items())]
     write_report(RES, "ablation_faust", doc, lines)
 

@@ -56,6 +56,9 @@ flags.DEFINE_enum("symmetric", "zoomout", ["zoomout", "direct_then_self", "self_
                   "The symmetric maps: refined on their own (zoomout, the paper) or composed from the refined "
                   "direct and self-symmetry maps (RefineConfig.symmetric).")
 flags.DEFINE_integer("max_pairs", 0, "Evaluate only the first N pairs (0: all).")
+flags.DEFINE_integer("n_landmarks", 0, "Score only this many fixed template rows (dfmjax.datasets.landmark_subset, "
+                     "seed 0) on truncated exact geodesic rows, the setting of training's validation: cheap, "
+                     "for model selection on a validation split (0: every row, full geodesics; the protocol).")
 flags.DEFINE_integer("workers", 1, "Processes for exact geodesic rows.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
 flags.DEFINE_bool("data_parallel", None, "Match pairs on all local devices (default: on when several exist).")
@@ -87,6 +90,7 @@ def check_flags():
     preflight.check_int("--zoomout_step", FLAGS.zoomout_step, 1)
     preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
     preflight.check_int("--max_pairs", FLAGS.max_pairs, 0, why="0 evaluates all pairs")
+    preflight.check_int("--n_landmarks", FLAGS.n_landmarks, 0, why="0 scores every row")
     preflight.check_int("--workers", FLAGS.workers, 1)
     preflight.check_output_file(FLAGS.out, "--out")
     from dfmjax.evaluation import curve_paths
@@ -150,16 +154,23 @@ def main(argv):
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
     records = FLAGS.out + ".partial"  # per-pair records: a rerun after an interruption resumes from them
     written = []
+    rows = None
+    if FLAGS.n_landmarks:
+        from dfmjax.datasets import landmark_subset
+
+        rows = landmark_subset(len(ds.landmarks(names[0])), FLAGS.n_landmarks, seed=0)
     res = evaluate(matcher, ds, pairs, geodesics=FLAGS.geodesics, refine=FLAGS.k_refine > 0,
                    save_maps=FLAGS.save_maps, workers=FLAGS.workers, devices=jax.local_devices() if dp else None,
                    shard_processes=distributed.is_multiprocess(), progress=FLAGS.progress and distributed.is_primary(),
-                   records_dir=records, written=written)
+                   records_dir=records, written=written, landmark_rows=rows,
+                   geodesic_cutoff=0.0 if FLAGS.n_landmarks else None)
     if not distributed.is_primary():
         return
     res["checkpoint"] = os.path.abspath(FLAGS.checkpoint)
     res["checkpoint_step"] = step
     res["data_root"] = os.path.abspath(FLAGS.data_root)
     res["pairs"] = FLAGS.pairs
+    res["n_landmarks"] = FLAGS.n_landmarks or None  # None: every template row
     res["command"] = " ".join(sys.argv)
     pngs = write_results(res, FLAGS.out, os.path.basename(ds.root), written)
     PairRecords(records, "").remove()

@@ -304,6 +304,15 @@ CASES = {
     "off_cut_in_last_face": (lambda w: _match(w, w.mesh["cut"], w.b), ["cut.off", "cut short"]),
     "empty_split": (lambda w: _eval(w, "--pairs", "train", root=w.ds_one), ["no pairs", "--pairs", "1 shape"]),
     "max_pairs_negative": (lambda w: _eval(w, "--max_pairs", "-1"), ["--max_pairs", "-1"]),
+    "n_landmarks_negative": (lambda w: _eval(w, "--n_landmarks", "-1"), ["--n_landmarks", "-1"]),
+    "consensus_maps_missing": (lambda w: ("consensus_ablation.py", ["--maps", os.path.join(w.base, "no_maps"),
+                                                                    "--data_root", w.fam, "--split", "train",
+                                                                    "--out", "OUT/c.json"]),
+                               ["--maps", "no_maps", "does not exist"]),
+    "consensus_point_map_missing": (lambda w: ("consensus_ablation.py", ["--maps", os.path.join(w.fam, "shapes"),
+                                                                         "--data_root", w.fam, "--split", "train",
+                                                                         "--out", "OUT/c.json"]),
+                                    [".direct.txt", "point map not found"]),
     "k_refine_negative": (lambda w: _eval(w, "--k_refine", "-5"), ["--k_refine", "-5"]),
     "k_refine_not_above_k": (lambda w: _match(w, w.a, w.b, "--k_refine", "10"), ["--k_refine", "must exceed 12"]),
     "zoomout_step_0": (lambda w: _eval(w, "--zoomout_step", "0"), ["--zoomout_step", "0"]),
@@ -348,9 +357,9 @@ CASES = {
     "flag_required": (lambda w: ("evaluate.py", ["--data_root", w.fam, "--out", "OUT/x.json"]), ["--checkpoint"]),
 }
 # cases whose check comes before JAX starts (flags and output locations): well under a second
-EARLY = {"align_ablation_variant_unknown", "eval_feature_weight_nan", "flag_enum", "flag_not_an_integer",
+EARLY = {"align_ablation_variant_unknown", "consensus_maps_missing", "eval_feature_weight_nan", "flag_enum", "flag_not_an_integer",
          "flag_required", "flag_unknown", "k_refine_negative", "match_feature_weight_negative",
-         "max_pairs_negative", "out_dir_is_a_file", "out_dir_unwritable", "out_is_a_folder",
+         "max_pairs_negative", "n_landmarks_negative", "out_dir_is_a_file", "out_dir_unwritable", "out_is_a_folder",
          "out_parent_is_a_file", "out_unwritable", "prepare_k_negative", "prepare_perturb_kind_unknown",
          "prepare_perturb_level_7", "prepare_workers_0", "refine_step_0", "save_maps_is_a_file",
          "save_maps_unwritable", "up_axis_9", "zoomout_step_0"}
