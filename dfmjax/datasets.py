@@ -36,35 +36,49 @@ from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, load_mesh, total_area
 from dfmjax.spectral import Basis, fmap_from_landmarks, laplacian_basis
 
-__all__ = ["ShapeDataset", "GroundTruth", "read_vts", "read_mask", "read_pairs", "landmark_subset", "MESH_EXTENSIONS"]
+__all__ = ["ShapeDataset", "GroundTruth", "read_index_file", "read_vts", "read_mask", "read_pairs", "landmark_subset", "MESH_EXTENSIONS"]
 
 MESH_EXTENSIONS = (".off", ".ply", ".obj")
+
+
+def read_index_file(path: str, first: int, n_vertices: Optional[int] = None, expected_len: Optional[int] = None,
+                    kind: str = "ground-truth", unit: str = "landmarks", expected_why: str = "") -> np.ndarray:
+    """Read a file of vertex indices, one a line, numbered from ``first`` (1 for ``.vts``, 0 for
+    point maps), as ``(L,) int64`` 0-based.
+
+    Raises :class:`DfmError` naming the file when it is missing, unreadable, of the wrong
+    length (``expected_len``) or indexes a vertex that does not exist (``n_vertices``);
+    ``kind`` and ``unit`` name the file's content in the messages, ``expected_why`` says where
+    ``expected_len`` comes from.
+    """
+    if not os.path.isfile(path):
+        raise DfmError(f"{path}: {kind} file is missing")
+    try:
+        vals = np.loadtxt(path, dtype=np.float64, ndmin=1)
+    except Exception as e:
+        raise DfmError(f"{path}: cannot parse {kind} file ({e})") from None
+    if vals.ndim != 1 or len(vals) == 0:
+        raise DfmError(f"{path}: a {kind} file must be one integer per line")
+    if not np.all(vals == np.round(vals)):
+        raise DfmError(f"{path}: {kind} file holds non-integer values")
+    idx = vals.astype(np.int64) - int(first)
+    if expected_len is not None and len(idx) != expected_len:
+        raise DfmError(f"{path}: has {len(idx)} {unit}, expected {expected_len}{expected_why}")
+    if idx.min() < 0 or (n_vertices is not None and idx.max() >= n_vertices):
+        last = "" if n_vertices is None else n_vertices - 1 + int(first)
+        raise DfmError(f"{path}: vertex index out of range {first}..{last} "
+                       f"(found {idx.min() + int(first)}..{idx.max() + int(first)})")
+    return idx
 
 
 def read_vts(path: str, n_vertices: Optional[int] = None, expected_len: Optional[int] = None) -> np.ndarray:
     """Read a ``.vts`` file (1-based vertex indices, one a line) as ``(L,) int64`` 0-based.
 
     Raises :class:`DfmError` naming the file when it is missing, unreadable,
-    of the wrong length or indexes a vertex that does not exist.
+    of the wrong length (the other shapes' landmark count) or indexes a vertex that does
+    not exist (:func:`read_index_file`).
     """
-    if not os.path.isfile(path):
-        raise DfmError(f"{path}: ground-truth file is missing")
-    try:
-        vals = np.loadtxt(path, dtype=np.float64, ndmin=1)
-    except Exception as e:
-        raise DfmError(f"{path}: cannot parse ground truth ({e})") from None
-    if vals.ndim != 1 or len(vals) == 0:
-        raise DfmError(f"{path}: ground truth must be one integer per line")
-    if not np.all(vals == np.round(vals)):
-        raise DfmError(f"{path}: ground truth holds non-integer values")
-    idx = vals.astype(np.int64) - 1
-    if expected_len is not None and len(idx) != expected_len:
-        raise DfmError(f"{path}: has {len(idx)} landmarks, expected {expected_len} (as in the other shapes)")
-    if idx.min() < 0 or (n_vertices is not None and idx.max() >= n_vertices):
-        raise DfmError(
-            f"{path}: vertex index out of range 1..{n_vertices} (found {idx.min() + 1}..{idx.max() + 1})"
-        )
-    return idx
+    return read_index_file(path, 1, n_vertices, expected_len, "ground-truth", "landmarks", " (as in the other shapes)")
 
 
 def read_mask(path: str, expected_len: int) -> np.ndarray:

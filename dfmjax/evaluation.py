@@ -34,19 +34,9 @@ def load_point_map(path: str, n_src: int, n_tgt: int) -> np.ndarray:
     """A point map written by :func:`save_point_map`: ``(n_src,) int64`` indices into a
     shape of ``n_tgt`` vertices. Raises :class:`~dfmjax.errors.DfmError` naming the file
     when it is missing, unreadable, of the wrong length or out of range."""
-    from dfmjax.errors import DfmError
+    from dfmjax.datasets import read_index_file
 
-    if not os.path.isfile(path):
-        raise DfmError(f"{path}: point map not found")
-    try:
-        p2p = np.loadtxt(path, dtype=np.int64, ndmin=1)
-    except ValueError as e:
-        raise DfmError(f"{path}: not a point map (one 0-based integer per line): {e}") from None
-    if p2p.shape != (n_src,):
-        raise DfmError(f"{path}: {p2p.shape[0]} entries, the source shape has {n_src} vertices")
-    if p2p.size and (p2p.min() < 0 or p2p.max() >= n_tgt):
-        raise DfmError(f"{path}: indices must lie in [0, {n_tgt}), found {p2p.min()}..{p2p.max()}")
-    return p2p
+    return read_index_file(path, 0, n_tgt, n_src, "point-map", "entries", " (the source shape's vertex count)")
 
 
 def _refinement_key(matcher) -> Dict:

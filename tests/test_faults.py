@@ -312,7 +312,7 @@ CASES = {
     "consensus_point_map_missing": (lambda w: ("consensus_ablation.py", ["--maps", os.path.join(w.fam, "shapes"),
                                                                          "--data_root", w.fam, "--split", "train",
                                                                          "--out", "OUT/c.json"]),
-                                    [".direct.txt", "point map not found"]),
+                                    [".direct.txt", "point-map file is missing"]),
     "k_refine_negative": (lambda w: _eval(w, "--k_refine", "-5"), ["--k_refine", "-5"]),
     "k_refine_not_above_k": (lambda w: _match(w, w.a, w.b, "--k_refine", "10"), ["--k_refine", "must exceed 12"]),
     "zoomout_step_0": (lambda w: _eval(w, "--zoomout_step", "0"), ["--zoomout_step", "0"]),
