@@ -137,14 +137,11 @@ def main(argv) -> None:
     from absl import flags
 
     from dfmjax import cli, preflight
-    from dfmjax.errors import DfmError
 
     FLAGS = flags.FLAGS
     cli.start(argv)
     # 1. flags and the output folder, before reading anything
-    for f in ("checkpoint", "source", "target"):
-        if not getattr(FLAGS, f):
-            raise DfmError(f"--{f} is required")
+    preflight.check_required(FLAGS, "checkpoint", "source", "target")
     preflight.check_int("--k_refine", FLAGS.k_refine, 0, why="0 turns refinement off")
     preflight.check_int("--refine_samples", FLAGS.refine_samples, 0, why="0 iterates on every vertex")
     preflight.check_int("--refine_step", FLAGS.refine_step, 1)

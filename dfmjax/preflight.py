@@ -18,6 +18,7 @@ from typing import Iterable, List, Optional, Sequence, Tuple
 from dfmjax.errors import DfmError
 
 __all__ = [
+    "check_required",
     "problem",
     "check_int",
     "check_float",
@@ -40,6 +41,13 @@ def problem(what: str, where: str, why: str) -> DfmError:
 
 
 # ---- flags -------------------------------------------------------------------------------
+def check_required(flag_values, *names: str) -> None:
+    """Each of ``names`` (absl flag names, without ``--``) must be set on ``flag_values``."""
+    for f in names:
+        if not getattr(flag_values, f):
+            raise DfmError(f"--{f} is required")
+
+
 def check_int(flag: str, value, lo: Optional[int] = None, hi: Optional[int] = None, why: str = "") -> None:
     """``value`` must lie in ``[lo, hi]`` (either bound optional); ``flag`` is named ``--x``."""
     if value is None:

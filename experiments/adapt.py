@@ -44,11 +44,8 @@ flags.DEFINE_bool("progress", True, "Progress bars (--noprogress for logs).")
 
 def check_flags():
     from dfmjax import preflight
-    from dfmjax.errors import DfmError
 
-    for f in ("checkpoint", "data_root", "out"):
-        if not getattr(FLAGS, f):
-            raise DfmError(f"--{f} is required")
+    preflight.check_required(FLAGS, "checkpoint", "data_root", "out")
     preflight.check_int("--steps", FLAGS.steps, 1)
     preflight.check_int("--batch_pairs", FLAGS.batch_pairs, 1)
     preflight.check_int("--max_pairs", FLAGS.max_pairs, 0, why="0 uses all pairs")

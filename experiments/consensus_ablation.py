@@ -86,9 +86,7 @@ def main(argv):
         if not FLAGS.out or not os.path.isfile(FLAGS.out):
             raise DfmError(f"--from_records needs the JSON of an earlier run at --out ({FLAGS.out!r} not found)")
         return render(json.load(open(FLAGS.out)), FLAGS.out)
-    for f in ("maps", "data_root", "out"):
-        if not getattr(FLAGS, f):
-            raise DfmError(f"--{f} is required")
+    preflight.check_required(FLAGS, "maps", "data_root", "out")
     if FLAGS.split == "test":
         raise preflight.problem("refusing the test split", "--split", "the consensus is chosen on a validation split")
     preflight.check_int("--rounds", FLAGS.rounds, 1)

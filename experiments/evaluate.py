@@ -81,11 +81,8 @@ def check_dataset(ds, pairs):
 def check_flags():
     """Flags and output locations (cheap; nothing is read or written)."""
     from dfmjax import preflight
-    from dfmjax.errors import DfmError
 
-    for f in ("checkpoint", "data_root", "out"):
-        if not getattr(FLAGS, f):
-            raise DfmError(f"--{f} is required")
+    preflight.check_required(FLAGS, "checkpoint", "data_root", "out")
     preflight.check_int("--k_refine", FLAGS.k_refine, 0, why="0 turns refinement off")
     preflight.check_int("--zoomout_step", FLAGS.zoomout_step, 1)
     preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")

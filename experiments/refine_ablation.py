@@ -141,9 +141,7 @@ def main(argv):
     from dfmjax.errors import DfmError
 
     cli.start(argv, FLAGS.cache_dir)
-    for f in ("checkpoint", "data_root", "out"):
-        if not getattr(FLAGS, f):
-            raise DfmError(f"--{f} is required")
+    preflight.check_required(FLAGS, "checkpoint", "data_root", "out")
     if FLAGS.split == "test":
         raise preflight.problem("refusing the test split", "--split", "model selection uses a validation split")
     preflight.check_int("--n_pairs", FLAGS.n_pairs, 1)
