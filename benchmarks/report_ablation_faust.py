@@ -11,7 +11,8 @@ Reads, without running anything:
   refinement levers (ZoomOut per map against the symmetry-aware variants) on 12 validation
   pairs;
 * ``benchmarks/results/refine_10k_*.json``: the same 12 pairs refined from faust_wks_10k's
-  checkpoints (the schedule lever after refinement);
+  checkpoints, and from faust_wks_large (``refine_large.json``): the training levers after
+  refinement;
 * ``benchmarks/results/consensus_val.json`` (``experiments/consensus_ablation.py``): every
   ordered pair of the validation split refined, then each map re-chosen from its routes
   through the split's other shapes (a collection-level lever).
@@ -38,13 +39,14 @@ TRAINING_ROWS = {
     "faust_wks_mirror": "supervised, mirror-tied second branch",
     "faust_unsup_mirror": "no labels, mirror-tied second branch",
     "faust_unsup": "no labels, two independent branches",
-    "faust_wks_lam1e-4": "faust_wks with the regulariser's weight lambda = 1e-4 (run to step 500)",
-    "faust_wks_lam1e-2": "faust_wks with the regulariser's weight lambda = 1e-2 (run to step 500)",
+    "faust_wks_lam1e-4": "faust_wks with the regulariser's weight lambda = 1e-4",
+    "faust_wks_lam1e-2": "faust_wks with the regulariser's weight lambda = 1e-2",
     "faust_wks_10k": "faust_wks on the paper's schedule: 10,000 steps (lr 1e-3 -> 1e-4 over all of them)",
+    "faust_wks_large": "faust_wks on the cpu_large preset (width 64, 4 blocks, 128 eigenpairs; 2-2.5x a step)",
 }
 COMMON_STEP = 500
 # refine_ablation.py outputs for faust_wks_10k's checkpoints, compared with faust_wks on this variant
-SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final")
+SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final", "refine_large")
 SCHEDULE_VARIANT = "features05_step5"
 
 
@@ -73,7 +75,9 @@ def main():
     row = lambda name, r, vs: f"| {name} | " + " | ".join(f(r[k]) for k in KINDS) + f" | {vs} |"  # noqa: E731
     doc = {"training": {}, "refinement": None,
            "not_measured": {
-               "larger_presets": "DiffusionNet 'paper' / KPConv presets: not trained here (CPU time)",
+               "larger_presets": "cpu_large was trained (faust_wks_large); DiffusionNet's 'full' preset "
+                                 "(width 128, GPU-scale) and the KPConv presets were not trained on this split "
+                                 "(CPU time)",
                "input_xyz_vs_wks": "the xyz model (benchmarks/checkpoints/faust) was trained on 000-079, "
                                    "which holds the validation shapes: it has no validation figure to compare",
                "lambda_full_schedule": "lambda = 1e-4 and 1e-2 were run to step 500 of the 2,000-step "
@@ -106,7 +110,8 @@ def main():
             vs = "–" if v == "zoomout" or not base else rel(r, base)
             lines.append(row(v, r, vs))
         lines += ["", f"From `{ra['command']}` (per-pair records: `refine_ablation.json.records/`)."]
-    # the schedule lever after refinement: faust_wks_10k's checkpoints on the same 12 pairs and variant
+    # the training levers after refinement: faust_wks_10k's checkpoints and faust_wks_large on the same
+    # 12 pairs and variant
     sched = []
     for name in SCHEDULE_REFINED if doc["refinement"] else ():
         q = os.path.join(RES, f"{name}.json")
@@ -119,7 +124,8 @@ def main():
                                    "rows": {n: {"checkpoint": rs["checkpoint"], "raw": rs["raw"],
                                                 "refined": {k: rs["rows"][SCHEDULE_VARIANT][k] for k in KINDS},
                                                 "command": rs["command"]} for n, rs in sched}}
-        lines += ["", f"## The schedule lever after refinement ({SCHEDULE_VARIANT}, the same 12 pairs)", "",
+        lines += ["", f"## The schedule and preset levers after refinement ({SCHEDULE_VARIANT}, the same 12 pairs)",
+                  "",
                   "| checkpoint | raw | refined | refined vs faust_wks (2,000 steps) |", "|---|---|---|---|",
                   f"| `{ra['checkpoint']}` (2,000 steps) | {trip(ra['raw'])} | {trip(ref)} | – |"]
         for n, rs in sched:
