@@ -80,8 +80,6 @@ def main():
                                  "(CPU time)",
                "input_xyz_vs_wks": "the xyz model (benchmarks/checkpoints/faust) was trained on 000-079, "
                                    "which holds the validation shapes: it has no validation figure to compare",
-               "lambda_full_schedule": "lambda = 1e-4 and 1e-2 were run to step 500 of the 2,000-step "
-                                       "schedule only (CPU time); the comparison is at step 500",
            },
            "command": "python benchmarks/report_ablation_faust.py"}
     lines = ["# FAUST_r ablation on the validation split (issue 14)", "",
