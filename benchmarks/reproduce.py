@@ -297,6 +297,7 @@ def main(argv):
 
     cli.start(argv, FLAGS.cache_dir)
     t_start = time.time()
+    load_start = os.getloadavg()[0]  # recorded beside the timings: was the machine quiet?
     started = time.strftime("%Y-%m-%dT%H:%M:%S")
     config_path = FLAGS.config
     if FLAGS.full and not FLAGS["config"].present:
@@ -413,6 +414,7 @@ def main(argv):
     }
     result["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
     result["wall_s"] = time.time() - t_start
+    result["load_average_1m"] = {"start": load_start, "end": os.getloadavg()[0]}
     # A resumed run's wall time covers only this invocation: add up what every part cost when it ran.
     result["compute_s_total"] = float(
         rep._train_s(training) + timing.get("learned_eval_s", 0.0)

@@ -265,6 +265,31 @@ def _cell(value: Optional[float], summary_value: Optional[float]) -> str:
     return NO_RECORD if summary_value is not None else "–"
 
 
+def _budget(summary: Dict, minutes: float) -> str:
+    """``met`` / ``NOT met``: the run's ``compute_s_total`` against a budget in minutes."""
+    return "met" if summary.get("compute_s_total", 0) <= minutes * 60 else "NOT met"
+
+
+def _load_text(summary: Dict) -> str:
+    """What the run's JSON says of the machine's load while it ran (``load_average_1m`` from
+    reproduce.py, or a ``machine_note``; older runs, which recorded neither, shared the machine)."""
+    la = summary.get("load_average_1m")
+    if la:
+        return (f"load average {la['start']:.1f} at the start and {la['end']:.1f} at the end, "
+                f"the command's own processes included")
+    return summary.get("machine_note") or "the machine was shared while they ran"
+
+
+def _one_command_text(summary: Dict) -> str:
+    """A sentence on the run of the whole command as one (``one_command_run``), or ''."""
+    oc = summary.get("one_command_run")
+    if not oc:
+        return ""
+    return (f" The whole command run as one, from an empty cache, on a quiet machine: "
+            f"{oc['compute_s_total'] / 60:.0f} min ({_budget(oc, 60)} for 60 min; `{oc['path']}`, "
+            f"finished {oc['finished']}).")
+
+
 def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reproduce_faust",
                        record_names: Optional[Mapping[str, str]] = None) -> str:
     """The reproduce table (``reproduce_faust.md``): numbers from :func:`reproduce_table`,
@@ -283,9 +308,10 @@ def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reprod
         f"machine: {summary['machine']['platform']}, {summary['machine']['cpu_count']} CPUs, "
         f"jax {summary['machine']['jax_version']} on {summary['machine']['jax_backend']}.",
         "",
-        f"CPU budget of the issue (90 min on this 2-core machine, CPU config, all parts): "
-        f"{'met' if summary.get('compute_s_total', 0) <= 90 * 60 else 'NOT met'} "
-        f"({summary.get('compute_s_total', 0) / 60:.0f} min as the parts ran; the machine was shared while they ran).",
+        f"CPU budgets (2-core machine, CPU config, all parts): 90 min (the reproduction issue) "
+        f"{_budget(summary, 90)}, 60 min (issue 15) {_budget(summary, 60)} "
+        f"({summary.get('compute_s_total', 0) / 60:.0f} min as the parts ran; {_load_text(summary)})."
+        + _one_command_text(summary),
         "",
         "Every number below is the mean of committed per-pair records (`python benchmarks/reproduce.py "
         "--from_committed` re-renders this file from them; docs/method.md §5). A cell reads "

@@ -250,6 +250,40 @@ def test_baseline_rows_from_items():
     assert sub[rep.AXIOMATIC]["self_symmetry_zoomout"] == pytest.approx(3.0)  # the subset's source shapes
 
 
+def test_the_one_command_run_is_its_records_rendered_and_the_main_table_quotes_its_time():
+    """The timing run of the whole command (its own ``--out_dir``) re-renders from its own records,
+    and the main summary's ``one_command_run`` is that run's total, not a copy that drifted."""
+    d = os.path.join(RESULTS, "reproduce_onecommand")
+    texts = rep.render_committed(d)
+    with open(os.path.join(d, "reproduce_faust.md")) as f:
+        assert f.read() == texts["reproduce_faust.md"]
+    with open(os.path.join(RESULTS, "reproduce_faust.json")) as f:
+        quoted = json.load(f)["one_command_run"]
+    with open(os.path.join(d, "reproduce_faust.json")) as f:
+        run = json.load(f)
+    assert quoted["compute_s_total"] == run["compute_s_total"] and quoted["finished"] == run["finished"]
+    assert run["training"]["reused"] is False  # the command trained, it did not reuse a run
+
+
+def test_budget_line_follows_the_run_s_time_and_load():
+    base = dict(geodesics="exact", command="c", started="s", finished="f", wall_s=1.0,
+                training={"reused": False, "train_wall_s": 60.0},
+                machine={"platform": "p", "cpu_count": 2, "jax_version": "0", "jax_backend": "cpu"},
+                pairs={"baselines": 0}, rows={})
+    table = rep.reproduce_table([("ours.json", _result(PAIRS, SHAPES))], [], [], [], {})
+
+    def line(**kw):
+        md = rep.reproduce_markdown(dict(base, **kw), table, "x", {"ours.json": "`ours.json`"})
+        return next(ln for ln in md.splitlines() if ln.startswith("CPU budgets"))
+
+    assert "(the reproduction issue) met, 60 min (issue 15) met" in line(compute_s_total=59 * 60.0)
+    assert "(the reproduction issue) met, 60 min (issue 15) NOT met" in line(compute_s_total=61 * 60.0)
+    assert "NOT met, 60 min (issue 15) NOT met" in line(compute_s_total=91 * 60.0)
+    assert "shared" in line(compute_s_total=1.0)  # a run that recorded no load
+    quiet = line(compute_s_total=1.0, load_average_1m={"start": 0.04, "end": 1.9})
+    assert "load average 0.0 at the start and 1.9 at the end" in quiet and "shared" not in quiet
+
+
 def test_reproduce_table_and_markdown_end_to_end():
     learned = [("ours.json", _result(PAIRS, SHAPES))]
     table = rep.reproduce_table(learned, [], [("a", "b")], [], {"on_baseline_subset": [("a", "b")]})
