@@ -265,29 +265,20 @@ def _cell(value: Optional[float], summary_value: Optional[float]) -> str:
     return NO_RECORD if summary_value is not None else "–"
 
 
-def _budget(summary: Dict, minutes: float) -> str:
-    """``met`` / ``NOT met``: the run's ``compute_s_total`` against a budget in minutes."""
-    return "met" if summary.get("compute_s_total", 0) <= minutes * 60 else "NOT met"
-
-
-def _load_text(summary: Dict) -> str:
-    """What the run's JSON says of the machine's load while it ran (``load_average_1m`` from
-    reproduce.py, or a ``machine_note``; older runs, which recorded neither, shared the machine)."""
-    la = summary.get("load_average_1m")
-    if la:
-        return (f"load average {la['start']:.1f} at the start and {la['end']:.1f} at the end, "
-                f"the command's own processes included")
-    return summary.get("machine_note") or "the machine was shared while they ran"
-
-
-def _one_command_text(summary: Dict) -> str:
-    """A sentence on the run of the whole command as one (``one_command_run``), or ''."""
-    oc = summary.get("one_command_run")
-    if not oc:
-        return ""
-    return (f" The whole command run as one, from an empty cache, on a quiet machine: "
-            f"{oc['compute_s_total'] / 60:.0f} min ({_budget(oc, 60)} for 60 min; `{oc['path']}`, "
-            f"finished {oc['finished']}).")
+def _budget_text(summary: Mapping) -> str:
+    """The budget sentence of ``reproduce_faust.md``: ``compute_s_total`` against 90 and 60 min, what the
+    run recorded of the load (``load_average_1m``, else ``machine_note``; older runs shared the machine),
+    and the whole command's run as one (``one_command_run``) where the summary quotes it."""
+    met = lambda d, m: "met" if d.get("compute_s_total", 0) <= m * 60 else "NOT met"  # noqa: E731
+    la, oc = summary.get("load_average_1m"), summary.get("one_command_run")
+    load = (f"load average {la['start']:.1f} at the start and {la['end']:.1f} at the end, the command's own "
+            f"processes included") if la else summary.get("machine_note") or "the machine was shared while they ran"
+    text = (f"CPU budgets (2-core machine, CPU config, all parts): 90 min (the reproduction issue) "
+            f"{met(summary, 90)}, 60 min (issue 15) {met(summary, 60)} "
+            f"({summary.get('compute_s_total', 0) / 60:.0f} min as the parts ran; {load}).")
+    return text + (f" The whole command run as one, from an empty cache, on a quiet machine: "
+                   f"{oc['compute_s_total'] / 60:.0f} min ({met(oc, 60)} for 60 min; `{oc['path']}`, "
+                   f"finished {oc['finished']})." if oc else "")
 
 
 def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reproduce_faust",
@@ -308,10 +299,7 @@ def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reprod
         f"machine: {summary['machine']['platform']}, {summary['machine']['cpu_count']} CPUs, "
         f"jax {summary['machine']['jax_version']} on {summary['machine']['jax_backend']}.",
         "",
-        f"CPU budgets (2-core machine, CPU config, all parts): 90 min (the reproduction issue) "
-        f"{_budget(summary, 90)}, 60 min (issue 15) {_budget(summary, 60)} "
-        f"({summary.get('compute_s_total', 0) / 60:.0f} min as the parts ran; {_load_text(summary)})."
-        + _one_command_text(summary),
+        _budget_text(summary),
         "",
         "Every number below is the mean of committed per-pair records (`python benchmarks/reproduce.py "
         "--from_committed` re-renders this file from them; docs/method.md §5). A cell reads "
