@@ -250,6 +250,13 @@ def test_baseline_rows_from_items():
     assert sub[rep.AXIOMATIC]["self_symmetry_zoomout"] == pytest.approx(3.0)  # the subset's source shapes
 
 
+def _summary(**kw):
+    """A minimal reproduce.py run summary for reproduce_markdown, with ``kw`` on top."""
+    return dict(geodesics="exact", command="c", started="s", finished="f", wall_s=1.0,
+                training={"reused": False, "train_wall_s": 60.0},
+                machine={"platform": "p", "cpu_count": 2, "jax_version": "0", "jax_backend": "cpu"}, **kw)
+
+
 def test_the_one_command_run_is_its_records_rendered_and_the_main_table_quotes_its_time():
     """The timing run of the whole command (its own ``--out_dir``) re-renders from its own records,
     and the main summary's ``one_command_run`` is that run's total, not a copy that drifted."""
@@ -266,10 +273,7 @@ def test_the_one_command_run_is_its_records_rendered_and_the_main_table_quotes_i
 
 
 def test_budget_line_follows_the_run_s_time_and_load():
-    base = dict(geodesics="exact", command="c", started="s", finished="f", wall_s=1.0,
-                training={"reused": False, "train_wall_s": 60.0},
-                machine={"platform": "p", "cpu_count": 2, "jax_version": "0", "jax_backend": "cpu"},
-                pairs={"baselines": 0}, rows={})
+    base = _summary(pairs={"baselines": 0}, rows={})
     table = rep.reproduce_table([("ours.json", _result(PAIRS, SHAPES))], [], [], [], {})
 
     def line(**kw):
@@ -290,10 +294,7 @@ def test_reproduce_table_and_markdown_end_to_end():
     assert table["rows"][rep.LEARNED]["direct_zoomout"] == pytest.approx(2.0)
     assert table["target_met"]["direct_zoomout"] is False  # 2.0 > 1.9
     assert table["on_baseline_subset"][rep.LEARNED]["direct_zoomout"] == pytest.approx(1.0)
-    summary = dict(geodesics="exact", command="c", started="s", finished="f", wall_s=1.0,
-                   training={"reused": False, "train_wall_s": 60.0},
-                   machine={"platform": "p", "cpu_count": 2, "jax_version": "0", "jax_backend": "cpu"},
-                   pairs={"baselines": 1}, rows=table["rows"], on_baseline_subset=table["on_baseline_subset"])
+    summary = _summary(pairs={"baselines": 1}, rows=table["rows"], on_baseline_subset=table["on_baseline_subset"])
     md = rep.reproduce_markdown(summary, table, "x", {"ours.json": "`ours.json`"})
     row = _rows(md, rep.LEARNED)[0]
     assert row[3] == "`ours.json`" and row[5].startswith("**2.00**") and row[-1].startswith("1/4: ")
