@@ -268,7 +268,8 @@ def _cell(value: Optional[float], summary_value: Optional[float]) -> str:
 def _budget_text(summary: Mapping) -> str:
     """The budget sentence of ``reproduce_faust.md``: ``compute_s_total`` against 90 and 60 min, what the
     run recorded of the load (``load_average_1m``, else ``machine_note``; older runs shared the machine),
-    and the whole command's run as one (``one_command_run``) where the summary quotes it."""
+    and the whole command's run as one (``one_command_run``, with its own ``machine_note``) where the
+    summary quotes it."""
     met = lambda d, m: "met" if d.get("compute_s_total", 0) <= m * 60 else "NOT met"  # noqa: E731
     la, oc = summary.get("load_average_1m"), summary.get("one_command_run")
     load = (f"load average {la['start']:.1f} at the start and {la['end']:.1f} at the end, the command's own "
@@ -276,7 +277,8 @@ def _budget_text(summary: Mapping) -> str:
     text = (f"CPU budgets (2-core machine, CPU config, all parts): 90 min (the reproduction issue) "
             f"{met(summary, 90)}, 60 min (issue 15) {met(summary, 60)} "
             f"({summary.get('compute_s_total', 0) / 60:.0f} min as the parts ran; {load}).")
-    return text + (f" The whole command run as one, from an empty cache, on a quiet machine: "
+    how = oc.get("machine_note", "conditions not recorded") if oc else ""
+    return text + (f" The whole command run as one ({how}): "
                    f"{oc['compute_s_total'] / 60:.0f} min ({met(oc, 60)} for 60 min; `{oc['path']}`, "
                    f"finished {oc['finished']})." if oc else "")
 

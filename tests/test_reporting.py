@@ -286,6 +286,10 @@ def test_budget_line_follows_the_run_s_time_and_load():
     assert "shared" in line(compute_s_total=1.0)  # a run that recorded no load
     quiet = line(compute_s_total=1.0, load_average_1m={"start": 0.04, "end": 1.9})
     assert "load average 0.0 at the start and 1.9 at the end" in quiet and "shared" not in quiet
+    one = dict(path="r.json", compute_s_total=50 * 60.0, finished="t")  # the one-command run's conditions
+    assert "(conditions not recorded): 50 min (met for 60 min" in line(compute_s_total=1.0, one_command_run=one)
+    noted = line(compute_s_total=1.0, one_command_run=dict(one, machine_note="from a warm cache"))
+    assert "(from a warm cache): 50 min" in noted and "empty cache" not in noted
 
 
 def test_reproduce_table_and_markdown_end_to_end():
