@@ -11,8 +11,8 @@ Reads, without running anything:
   refinement levers (ZoomOut per map against the symmetry-aware variants) on 12 validation
   pairs;
 * ``benchmarks/results/refine_10k_*.json``: the same 12 pairs refined from faust_wks_10k's
-  checkpoints, and from faust_wks_large (``refine_large.json``): the training levers after
-  refinement;
+  checkpoints, and from faust_wks_large and faust_wks_dnfull (``refine_large.json``,
+  ``refine_dnfull.json``): the training levers after refinement;
 * ``benchmarks/results/consensus_val.json`` (``experiments/consensus_ablation.py``): every
   ordered pair of the validation split refined, then each map re-chosen from its routes
   through the split's other shapes (a collection-level lever).
@@ -43,10 +43,12 @@ TRAINING_ROWS = {
     "faust_wks_lam1e-2": "faust_wks with the regulariser's weight lambda = 1e-2",
     "faust_wks_10k": "faust_wks on the paper's schedule: 10,000 steps (lr 1e-3 -> 1e-4 over all of them)",
     "faust_wks_large": "faust_wks on the cpu_large preset (width 64, 4 blocks, 128 eigenpairs; 2-2.5x a step)",
+    "faust_wks_dnfull": "faust_wks on DiffusionNet's published size, the full preset (width 128, 4 blocks, 128 "
+                        "eigenpairs, 2-layer MLPs; about 5x a step)",
 }
 COMMON_STEP = 500
 # refine_ablation.py outputs for faust_wks_10k's checkpoints, compared with faust_wks on this variant
-SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final", "refine_large")
+SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final", "refine_large", "refine_dnfull")
 SCHEDULE_VARIANT = "features05_step5"
 
 
@@ -75,9 +77,8 @@ def main():
     row = lambda name, r, vs: f"| {name} | " + " | ".join(f(r[k]) for k in KINDS) + f" | {vs} |"  # noqa: E731
     doc = {"training": {}, "refinement": None,
            "not_measured": {
-               "larger_presets": "cpu_large was trained (faust_wks_large); DiffusionNet's 'full' preset "
-                                 "(width 128, GPU-scale) and the KPConv presets were not trained on this split "
-                                 "(CPU time)",
+               "larger_presets": "cpu_large (faust_wks_large) and DiffusionNet's full preset (faust_wks_dnfull) "
+                                 "were trained; the KPConv presets were not trained on this split (CPU time)",
                "input_xyz_vs_wks": "the xyz model (benchmarks/checkpoints/faust) was trained on 000-079, "
                                    "which holds the validation shapes: it has no validation figure to compare",
            },

@@ -154,6 +154,9 @@ def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     large = loaded["faust_wks_large.py"]
     assert dict(large.model.backbone_cfg) == {**dict(base.model.backbone_cfg), "preset": "cpu_large"}
     assert dataclasses.replace(large, model=base.model) == base
+    dnfull = loaded["faust_wks_dnfull.py"]
+    assert dict(dnfull.model.backbone_cfg) == {**dict(base.model.backbone_cfg), "preset": "full"}
+    assert dataclasses.replace(dnfull, model=base.model) == base
 
 
 def test_evaluate_symmetric_flag_lists_exactly_the_refiners_modes():

@@ -17,8 +17,9 @@ from dfmjax.cli import load_config_file
 from dfmjax.train import TrainConfig
 
 
-def get_config() -> TrainConfig:
+def get_config(preset: str = "cpu_large") -> TrainConfig:
+    """``faust_wks.py`` with the DiffusionNet preset ``preset`` (``faust_wks_large.py:full``: the full one)."""
     base = load_config_file(os.path.join(os.path.dirname(os.path.abspath(__file__)), "faust_wks.py"))
     cfg = dict(base.model.backbone_cfg)
-    cfg["preset"] = "cpu_large"
+    cfg["preset"] = preset
     return dataclasses.replace(base, model=dataclasses.replace(base.model, backbone_cfg=tuple(sorted(cfg.items()))))
