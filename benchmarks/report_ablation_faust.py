@@ -11,8 +11,8 @@ Reads, without running anything:
   refinement levers (ZoomOut per map against the symmetry-aware variants) on 12 validation
   pairs;
 * ``benchmarks/results/refine_10k_*.json``: the same 12 pairs refined from faust_wks_10k's
-  checkpoints, and from faust_wks_large and faust_wks_dnfull (``refine_large.json``,
-  ``refine_dnfull.json``): the training levers after refinement;
+  checkpoints, and from faust_wks_large, faust_wks_dnfull and faust_kpconv (``refine_large.json``,
+  ``refine_dnfull.json``, ``refine_kpconv.json``): the training levers after refinement;
 * ``benchmarks/results/consensus_val.json`` (``experiments/consensus_ablation.py``): every
   ordered pair of the validation split refined, then each map re-chosen from its routes
   through the split's other shapes (a collection-level lever).
@@ -45,10 +45,12 @@ TRAINING_ROWS = {
     "faust_wks_large": "faust_wks on the cpu_large preset (width 64, 4 blocks, 128 eigenpairs; 2-2.5x a step)",
     "faust_wks_dnfull": "faust_wks on DiffusionNet's published size, the full preset (width 128, 4 blocks, 128 "
                         "eigenpairs, 2-layer MLPs; about 5x a step)",
+    "faust_kpconv": "faust_wks with the paper's backbone: KPConv's cpu preset on xyz instead of DiffusionNet on WKS",
 }
 COMMON_STEP = 500
 # refine_ablation.py outputs for faust_wks_10k's checkpoints, compared with faust_wks on this variant
-SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final", "refine_large", "refine_dnfull")
+SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final", "refine_large", "refine_dnfull",
+                    "refine_kpconv")
 SCHEDULE_VARIANT = "features05_step5"
 
 
@@ -77,8 +79,9 @@ def main():
     row = lambda name, r, vs: f"| {name} | " + " | ".join(f(r[k]) for k in KINDS) + f" | {vs} |"  # noqa: E731
     doc = {"training": {}, "refinement": None,
            "not_measured": {
-               "larger_presets": "cpu_large (faust_wks_large) and DiffusionNet's full preset (faust_wks_dnfull) "
-                                 "were trained; the KPConv presets were not trained on this split (CPU time)",
+               "larger_presets": "cpu_large (faust_wks_large), DiffusionNet's full preset (faust_wks_dnfull) and "
+                                 "KPConv's cpu preset (faust_kpconv) were trained; KPConv's paper preset was not "
+                                 "(0.046 steps/s here, train_speed_kpconv_paper.json: 2,000 steps would take 12 h)",
                "input_xyz_vs_wks": "the xyz model (benchmarks/checkpoints/faust) was trained on 000-079, "
                                    "which holds the validation shapes: it has no validation figure to compare",
            },
@@ -109,7 +112,7 @@ def main():
             vs = "–" if v == "zoomout" or not base else rel(r, base)
             lines.append(row(v, r, vs))
         lines += ["", f"From `{ra['command']}` (per-pair records: `refine_ablation.json.records/`)."]
-    # the training levers after refinement: faust_wks_10k's checkpoints and faust_wks_large on the same
+    # the training levers after refinement: faust_wks_10k's checkpoints and the other backbones on the same
     # 12 pairs and variant
     sched = []
     for name in SCHEDULE_REFINED if doc["refinement"] else ():
@@ -123,7 +126,8 @@ def main():
                                    "rows": {n: {"checkpoint": rs["checkpoint"], "raw": rs["raw"],
                                                 "refined": {k: rs["rows"][SCHEDULE_VARIANT][k] for k in KINDS},
                                                 "command": rs["command"]} for n, rs in sched}}
-        lines += ["", f"## The schedule and preset levers after refinement ({SCHEDULE_VARIANT}, the same 12 pairs)",
+        lines += ["", "## The schedule, preset and backbone levers after refinement "
+                      f"({SCHEDULE_VARIANT}, the same 12 pairs)",
                   "",
                   "| checkpoint | raw | refined | refined vs faust_wks (2,000 steps) |", "|---|---|---|---|",
                   f"| `{ra['checkpoint']}` (2,000 steps) | {trip(ra['raw'])} | {trip(ref)} | – |"]

@@ -51,6 +51,7 @@ class PreparedShape(NamedTuple):
     mask: np.ndarray  # (N_pad,) float32
     mass: np.ndarray  # (N_pad,) float32 lumped vertex areas of the unit-area shape, 0 on padding
     samples: Optional[np.ndarray] = None  # (s,) int32 farthest-point samples (sub-sampled ZoomOut only)
+    vertex_to_point: Optional[np.ndarray] = None  # (N_pad,) int32 each vertex's feature point (0 on padding)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,8 +155,10 @@ class Matcher:
         if self.refinement.n_samples:  # a fixed count (static shapes); a smaller mesh repeats samples
             fps = farthest_point_sample(mesh.vertices, self.refinement.n_samples)
             samples = np.resize(fps, self.refinement.n_samples).astype(np.int32)
+        v2p = np.zeros(n_pad, np.int32)  # KPConv's features live on sub-sampled points, DiffusionNet's on vertices
+        v2p[: mesh.n_vertices] = inputs["vertex_to_point"]
         return PreparedShape(mesh.name, mesh.n_vertices, record, evecs, basis.evals.astype(np.float32), mask, mass,
-                             samples)
+                             samples, v2p)
 
     def descriptors(self, shape: PreparedShape):
         """Spectral descriptors ``(F̂1, F̂2)``, each ``(k, D)``, of a prepared shape."""
@@ -164,15 +167,17 @@ class Matcher:
 
     def vertex_features(self, shape: PreparedShape):
         """Per-vertex ``[Feat1, Feat2]``, ``(n_pad, 2 D)`` (zero on padding), for feature-guided
-        refinement (``RefineConfig.feature_weight``)."""
+        refinement (``RefineConfig.feature_weight``). A backbone that computes its features on
+        sub-sampled points (KPConv) gives each vertex those of its nearest point."""
         if self._feats is None:
-            def feats(params, record, n_pad):
+            def feats(params, record, vertex_to_point):
                 f1, f2 = shape_features(params, self.model, record)
-                return jnp.concatenate([f1, f2], axis=1)[:n_pad]
+                return jnp.concatenate([f1, f2], axis=1)[vertex_to_point]
 
-            self._feats = jax.jit(feats, static_argnames=("n_pad",))
+            self._feats = jax.jit(feats)
         rec = jax.tree_util.tree_map(jnp.asarray, shape.record)
-        return self._feats(self.params, rec, n_pad=len(shape.mask)) * jnp.asarray(shape.mask)[:, None]
+        v2p = np.arange(len(shape.mask), dtype=np.int32) if shape.vertex_to_point is None else shape.vertex_to_point
+        return self._feats(self.params, rec, jnp.asarray(v2p)) * jnp.asarray(shape.mask)[:, None]
 
     # ---- per pair ---------------------------------------------------------------------------
     def _pair_fn(self, which: Tuple[str, ...], refine: bool):

@@ -157,6 +157,9 @@ def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     dnfull = loaded["faust_wks_dnfull.py"]
     assert dict(dnfull.model.backbone_cfg) == {**dict(base.model.backbone_cfg), "preset": "full"}
     assert dataclasses.replace(dnfull, model=base.model) == base
+    kp = loaded["faust_kpconv.py"]
+    assert (kp.model.backbone, dict(kp.model.backbone_cfg)) == ("kpconv", {"preset": "cpu"})
+    assert dataclasses.replace(kp, model=base.model) == base
 
 
 def test_evaluate_symmetric_flag_lists_exactly_the_refiners_modes():

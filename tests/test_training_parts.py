@@ -174,3 +174,21 @@ def test_kpconv_trains_checkpoints_and_matches(family, tmp_path):
     for field in ("direct_mn", "direct_nm", "symmetric_mn", "symmetric_nm", "self_m", "self_n"):
         C = np.asarray(getattr(r.fmaps, field))
         assert C.shape == (K, K) and np.isfinite(C).all()
+    # feature-guided refinement: KPConv's features live on sub-sampled points, so every vertex takes
+    # those of its nearest point (this used to fail on a shape mismatch)
+    from dfmjax.model import shape_features
+    from dfmjax.refine import RefineConfig
+
+    guided = Matcher.from_checkpoint(wd, k_refine=16, refinement=RefineConfig(step=4, feature_weight=0.5))
+    pa = guided.prepare(ma)
+    f1, f2 = shape_features(guided.params, guided.model, jax.tree_util.tree_map(np.asarray, pa.record))
+    points = np.concatenate([np.asarray(f1), np.asarray(f2)], axis=1)
+    assert points.shape[0] < ma.n_vertices  # the features are not per vertex
+    feats = np.asarray(guided.vertex_features(pa))
+    assert feats.shape == (len(pa.mask), points.shape[1])
+    np.testing.assert_allclose(feats[: ma.n_vertices], points[pa.vertex_to_point[: ma.n_vertices]],
+                               rtol=1e-3, atol=1e-4)  # jit against eager rounding
+    assert not feats[ma.n_vertices:].any()
+    rg = guided.match(ma, mb, which=("direct_ab",))
+    p = np.asarray(rg.refined["direct_ab"])
+    assert p.shape == (ma.n_vertices,) and p.min() >= 0 and p.max() < mb.n_vertices
