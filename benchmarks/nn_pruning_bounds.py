@@ -79,7 +79,7 @@ def main(argv=None):
 
     from dfmjax.datasets import ShapeDataset
     from dfmjax.mesh import Mesh, normalize_area
-    from dfmjax.pointmaps import nn_query
+    from dfmjax.pointmaps import fmap_from_p2p, nn_query
     from dfmjax.spectral import fmap_from_landmarks, laplacian_basis
 
     ds = ShapeDataset(os.path.join(a.data_root, "FAUST_r"))
@@ -122,9 +122,9 @@ def main(argv=None):
                 timing[str(j)] = time.perf_counter() - t0
             print("nn_query at k=100 on the first j columns: "
                   + ", ".join(f"j={j} {t:.2f}s" for j, t in timing.items()), flush=True)
-        if k < 100:  # the next ZoomOut map, as dfmjax.zoomout refits it (mass-weighted)
+        if k < 100:  # the next ZoomOut map, refitted as dfmjax.zoomout does (mass-weighted)
             C = np.zeros((100, 100), np.float32)
-            C[: k + 10, : k + 10] = (eb[:, : k + 10] * mb[:, None]).T @ ea[nn, : k + 10]
+            C[: k + 10, : k + 10] = fmap_from_p2p(jnp.asarray(nn), ea[:, : k + 10], eb[:, : k + 10], mb)
     ks = [r["k"] for r in rows]
     best = {str(j): float(sum(min(j, k) for k in ks) / sum(ks)) for j in (10, 20, 30)}
     res = dict(benchmark="nn_pruning_bounds", n_a=len(ea), n_b=len(eb), leaf=a.leaf, n_leaves=len(leaves),

@@ -277,10 +277,11 @@ def _budget_text(summary: Mapping) -> str:
     text = (f"CPU budgets (2-core machine, CPU config, all parts): 90 min (the reproduction issue) "
             f"{met(summary, 90)}, 60 min (issue 15) {met(summary, 60)} "
             f"({summary.get('compute_s_total', 0) / 60:.0f} min as the parts ran; {load}).")
-    how = oc.get("machine_note", "conditions not recorded") if oc else ""
-    return text + (f" The whole command run as one ({how}): "
+    if not oc:
+        return text
+    return text + (f" The whole command run as one ({oc.get('machine_note', 'conditions not recorded')}): "
                    f"{oc['compute_s_total'] / 60:.0f} min ({met(oc, 60)} for 60 min; `{oc['path']}`, "
-                   f"finished {oc['finished']})." if oc else "")
+                   f"finished {oc['finished']}).")
 
 
 def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reproduce_faust",
