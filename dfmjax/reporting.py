@@ -19,21 +19,9 @@ from dfmjax.robustness import robustness_aggregate, robustness_markdown
 from dfmjax.codekey import code_key  # noqa: F401 - re-exported (result caches of the scripts)
 
 __all__ = [
-    "code_key",
-    "mean",
-    "subset",
-    "COLUMNS",
-    "TARGETS",
-    "PAPER_ROWS",
-    "learned_row",
-    "baseline_rows",
-    "target_met",
-    "target_summary",
-    "reproduce_table",
-    "reproduce_markdown",
-    "demo_table",
-    "demo_markdown",
-    "render_committed",
+    "code_key", "mean", "subset", "COLUMNS", "TARGETS", "BEYOND_TARGETS", "PAPER_ROWS", "learned_row",
+    "baseline_rows", "target_met", "target_summary", "reproduce_table", "reproduce_markdown", "demo_table",
+    "demo_markdown", "render_committed",
 ]
 
 
@@ -83,6 +71,8 @@ COLUMN_SOURCE = {"direct_raw": ("raw", "direct"), "direct_zoomout": ("zoomout", 
                  "symmetric_zoomout": ("zoomout", "symmetric"), "self_symmetry_zoomout": ("zoomout", "self_symmetry"),
                  "symmetric_raw": ("raw", "symmetric"), "self_symmetry_raw": ("raw", "self_symmetry")}
 TARGETS = {c: PAPER_ROWS["Ours (paper)"][c] for c in COLUMNS}
+#: Issue 14's targets beyond the paper (x100, all 380 test pairs).
+BEYOND_TARGETS = {"direct_raw": 2.5, "direct_zoomout": 1.5, "symmetric_zoomout": 2.3, "self_symmetry_zoomout": 2.0}
 COLUMN_LABELS = {"direct_raw": "direct raw", "direct_zoomout": "direct + ZO", "symmetric_zoomout": "symmetric + ZO",
                  "self_symmetry_zoomout": "self-symmetry + ZO"}
 
@@ -344,6 +334,11 @@ def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reprod
             target = target_summary(row, by_row[name]) if name in by_row else "–"
             pairs = row.get("n_pairs") or old.get("n_pairs") or "–"
         lines.append(f"| {name} | {row['source']} | {pairs} | {rec} | " + " | ".join(cells) + f" | {target} |")
+    beyond = [(n, r) for n, r in rows.items() if n in table.get("target_met_by_row", {})]
+    if beyond:
+        lines += ["", "Issue 14's targets beyond the paper (" + ", ".join(
+            f"{COLUMN_LABELS[c]} {BEYOND_TARGETS[c]}" for c in COLUMNS) + "), met or missed by how much:", ""]
+        lines += [f"- {n}: {target_summary(r, target_met(r, BEYOND_TARGETS), BEYOND_TARGETS)}" for n, r in beyond]
     missing = [(name, c) for name, row in rows.items() if row["source"] == "measured"
                for c in COLUMNS if row.get(c) is None and old_rows.get(name, {}).get(c) is not None]
     if missing:

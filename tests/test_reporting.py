@@ -311,6 +311,10 @@ def test_reproduce_table_and_markdown_end_to_end():
     row = _rows(md, "Other model")[0]
     assert row[3] == "`o.json`" and row[5].startswith("**0.50**") and row[-1].startswith("4/4: ")
     assert _rows(md, rep.LEARNED)[0][-1].startswith("1/4: ")
+    # issue 14's targets, one line per learned row, with the margin of each miss
+    beyond = [ln for ln in md.split("\n") if ln.startswith("- Other model: ") or ln.startswith(f"- {rep.LEARNED}: ")]
+    assert len(beyond) == 2
+    assert "direct + ZO no (+0.50)" in beyond[0] and "direct + ZO yes" in beyond[1]
 
 
 def test_code_key_covers_every_source_file(tmp_path):
