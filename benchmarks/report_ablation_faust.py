@@ -11,8 +11,10 @@ Reads, without running anything:
   refinement levers (ZoomOut per map against the symmetry-aware variants) on 12 validation
   pairs;
 * ``benchmarks/results/refine_10k_*.json``: the same 12 pairs refined from faust_wks_10k's
-  checkpoints, and from faust_wks_large, faust_wks_dnfull and faust_kpconv (``refine_large.json``,
-  ``refine_dnfull.json``, ``refine_kpconv.json``): the training levers after refinement;
+  checkpoints, and from faust_wks_large, faust_wks_dnfull, faust_kpconv and faust_wks_point
+  (``refine_large.json``, ``refine_dnfull.json``, ``refine_kpconv.json``, ``refine_point.json``),
+  and faust_wks_10k adapted on the validation shapes without labels (``refine_10k_tta200.json``):
+  the training levers after refinement;
 * ``benchmarks/results/consensus_val.json`` (``experiments/consensus_ablation.py``): every
   ordered pair of the validation split refined, then each map re-chosen from its routes
   through the split's other shapes (a collection-level lever).
@@ -46,11 +48,13 @@ TRAINING_ROWS = {
     "faust_wks_dnfull": "faust_wks on DiffusionNet's published size, the full preset (width 128, 4 blocks, 128 "
                         "eigenpairs, 2-layer MLPs; about 5x a step)",
     "faust_kpconv": "faust_wks with the paper's backbone: KPConv's cpu preset on xyz instead of DiffusionNet on WKS",
+    "faust_wks_point": "faust_wks plus the point loss (dfmjax.point_loss, weight 1: the true vertex of 256 landmarks "
+                       "a pair among the other shape's vertices, in the per-vertex features; about 1.5x a step)",
 }
 COMMON_STEP = 500
 # refine_ablation.py outputs for faust_wks_10k's checkpoints, compared with faust_wks on this variant
 SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final", "refine_large", "refine_dnfull",
-                    "refine_kpconv")
+                    "refine_kpconv", "refine_point", "refine_10k_tta200")
 SCHEDULE_VARIANT = "features05_step5"
 
 
@@ -126,7 +130,7 @@ def main():
                                    "rows": {n: {"checkpoint": rs["checkpoint"], "raw": rs["raw"],
                                                 "refined": {k: rs["rows"][SCHEDULE_VARIANT][k] for k in KINDS},
                                                 "command": rs["command"]} for n, rs in sched}}
-        lines += ["", "## The schedule, preset and backbone levers after refinement "
+        lines += ["", "## The schedule, preset, backbone, loss and adaptation levers after refinement "
                       f"({SCHEDULE_VARIANT}, the same 12 pairs)",
                   "",
                   "| checkpoint | raw | refined | refined vs faust_wks (2,000 steps) |", "|---|---|---|---|",

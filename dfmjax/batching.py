@@ -96,6 +96,8 @@ class ShapeBank:
       lm_evecs / sym_evecs: ``(S, L, k) float32`` eigenvectors at each shape's
         landmarks / mirrored landmarks (for ground-truth maps), rows of masked
         (placeholder) landmarks zero; absent (``None``) without ground truth.
+      lm_index / sym_index: ``(S, L) int32`` the vertex of each (mirrored) landmark, -1 where
+        it is a placeholder (for :mod:`dfmjax.point_loss`); ``None`` without ground truth.
     """
 
     names: List[str]
@@ -103,12 +105,15 @@ class ShapeBank:
     sizes: Dict[str, int]
     lm_evecs: np.ndarray = None
     sym_evecs: np.ndarray = None
+    lm_index: np.ndarray = None
+    sym_index: np.ndarray = None
 
     def take(self, idx: np.ndarray) -> Dict[str, np.ndarray]:
         return {k: v[idx] for k, v in self.records.items()}
 
     def nbytes(self) -> int:
-        arrs = list(self.records.values()) + [a for a in (self.lm_evecs, self.sym_evecs) if a is not None]
+        gt = (self.lm_evecs, self.sym_evecs, self.lm_index, self.sym_index)
+        arrs = list(self.records.values()) + [a for a in gt if a is not None]
         return int(sum(np.asarray(a).nbytes for a in arrs))
 
 
@@ -183,6 +188,13 @@ def _landmark_rows(dataset, name: str, kb: int, k: int, sym: bool) -> np.ndarray
     return np.where(mask[:, None], rows, 0.0).astype(np.float32)
 
 
+def _landmark_index(dataset, name: str, sym: bool) -> np.ndarray:
+    """``(L,) int32`` vertex of each (mirrored) landmark of a shape; -1 on masked rows."""
+    vts = dataset.sym_landmarks(name) if sym else dataset.landmarks(name)
+    mask = np.asarray(dataset.landmark_mask(name, sym=sym), bool)
+    return np.where(mask, vts, -1).astype(np.int32)
+
+
 def _assemble_bank(names: Sequence[str], raw, meshes, cfg, sizes=None, orient_fn=None) -> ShapeBank:
     """Pad and stack pre-processed shapes ``raw = [(inputs, basis), ...]`` (no ground truth)."""
     mod = cfg.backbone_module()
@@ -220,7 +232,8 @@ def build_bank(dataset, names: Sequence[str], cfg, with_gt: bool = True, sizes=N
     if with_gt:
         lm = np.stack([_landmark_rows(dataset, n, kb, cfg.k, sym=False) for n in names])
         sym = np.stack([_landmark_rows(dataset, n, kb, cfg.k, sym=True) for n in names])
-        bank = dataclasses.replace(bank, lm_evecs=lm, sym_evecs=sym)
+        index = [np.stack([_landmark_index(dataset, n, sym=s) for n in names]) for s in (False, True)]
+        bank = dataclasses.replace(bank, lm_evecs=lm, sym_evecs=sym, lm_index=index[0], sym_index=index[1])
     return bank
 
 

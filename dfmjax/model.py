@@ -158,7 +158,13 @@ def shape_features(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str, j
 
 def shape_descriptors(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str, jax.Array]):
     """Spectral descriptors ``(F̂1, F̂2)``, each ``(k, D)``, of one shape."""
-    f1, f2 = shape_features(params, cfg, record)
+    return project_features(cfg, record, shape_features(params, cfg, record))
+
+
+def project_features(cfg: ModelConfig, record: Dict[str, jax.Array], feats):
+    """``(F̂1, F̂2)``, each ``(k, D)``: per-point features ``(F1, F2)`` (each ``(P, D)``)
+    projected on the shape's first ``k`` eigenvectors."""
+    f1, f2 = feats
     m = record["mask"]
     if "fm_pinv" in record:  # precomputed once per shape (dfmjax.batching.shape_record)
         pinv = record["fm_pinv"][: cfg.k]
@@ -169,6 +175,12 @@ def shape_descriptors(params: Dict[str, Any], cfg: ModelConfig, record: Dict[str
 
 def pair_fmaps(params, cfg: ModelConfig, rec_m, rec_n) -> SixMaps:
     """The six functional maps of a pair (M, N) (docs/method.md §3)."""
-    F1, F2 = shape_descriptors(params, cfg, rec_m)
-    G1, G2 = shape_descriptors(params, cfg, rec_n)
+    return pair_fmaps_from_features(cfg, rec_m, rec_n, shape_features(params, cfg, rec_m),
+                                    shape_features(params, cfg, rec_n))
+
+
+def pair_fmaps_from_features(cfg: ModelConfig, rec_m, rec_n, feats_m, feats_n) -> SixMaps:
+    """:func:`pair_fmaps` from the shapes' per-point features ``(F1, F2)`` and ``(G1, G2)``."""
+    F1, F2 = project_features(cfg, rec_m, feats_m)
+    G1, G2 = project_features(cfg, rec_n, feats_n)
     return six_fmaps(F1, F2, G1, G2, rec_m["fm_evals"][: cfg.k], rec_n["fm_evals"][: cfg.k], cfg.lam)

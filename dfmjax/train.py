@@ -43,7 +43,7 @@ from dfmjax.errors import DfmError
 from dfmjax.model import init_params
 from dfmjax.train_config import TrainConfig
 # the step lives in dfmjax.train_step; re-exported here for existing callers
-from dfmjax.train_step import (PAIR_MAPS, bank_step_fn, gt_six_maps, make_bank_step,  # noqa: F401
+from dfmjax.train_step import (PAIR_MAPS, bank_step_fn, gather_gt, gt_six_maps, make_bank_step,  # noqa: F401
                                make_loss_fn, make_train_step, map_pairs, train_step_fn)
 from dfmjax.unsupervised import orientation_tensor
 
@@ -74,14 +74,22 @@ def sample_pairs(n_shapes: int, batch_pairs: int, seed: int, step: int) -> np.nd
 
 def device_bank(bank: ShapeBank, cfg: TrainConfig, mesh=None) -> Dict[str, Any]:
     """The bank's arrays on the device, once (``mesh``: replicated on every device of it)."""
-    tree = {"records": dict(bank.records), "lm": (bank.lm_evecs, bank.sym_evecs) if cfg.supervised else ()}
     if cfg.supervised and bank.lm_evecs is None:
         raise DfmError("supervised training needs a bank with ground truth (build_bank(..., with_gt=True))")
+    tree = {"records": dict(bank.records), "lm": gt_arrays(bank, cfg)}
     if mesh is None:
         return jax.device_put(tree)
     from dfmjax import distributed as dist
 
     return dist.replicate(tree, mesh)
+
+
+def gt_arrays(bank: ShapeBank, cfg: TrainConfig) -> tuple:
+    """The bank's ground truth a step reads: ``(lm_evecs, sym_evecs)``, then ``(lm_index,
+    sym_index)`` with the point loss (``cfg.point_weight``); ``()`` unsupervised."""
+    if not cfg.supervised:
+        return ()
+    return (bank.lm_evecs, bank.sym_evecs) + ((bank.lm_index, bank.sym_index) if cfg.point_weight else ())
 
 
 def commit_state(tree):
@@ -109,10 +117,7 @@ def batch_for_step(bank: ShapeBank, cfg: TrainConfig, step: int, rows: Optional[
     """
     idx = step_pairs(len(bank.names), cfg, step, rows)
     rec_m, rec_n = bank.take(idx[:, 0]), bank.take(idx[:, 1])
-    if not cfg.supervised:
-        return rec_m, rec_n, ()
-    lm = (bank.lm_evecs[idx[:, 0]], bank.sym_evecs[idx[:, 0]], bank.lm_evecs[idx[:, 1]], bank.sym_evecs[idx[:, 1]])
-    return rec_m, rec_n, lm
+    return rec_m, rec_n, gather_gt(gt_arrays(bank, cfg), idx[:, 0], idx[:, 1])
 
 
 # ---------------------------------------------------------------------------------------

@@ -3,7 +3,7 @@
 It sits below both :mod:`dfmjax.train` (the loop) and :mod:`dfmjax.checkpoint`
 (workdir I/O), so neither has to import the other. ``config.json`` of a workdir is
 :meth:`TrainConfig.to_dict`; files written by older versions (without the newer
-fields ``val_split``, ``loss``, ``loss_cfg``) load with those fields' defaults.
+fields ``val_split``, ``loss``, ``loss_cfg``, ``point_*``) load with those fields' defaults.
 """
 
 from __future__ import annotations
@@ -37,6 +37,11 @@ class TrainConfig:
         ``"unsupervised"`` (:mod:`dfmjax.unsupervised`: reads no correspondence file).
       loss_cfg: ``(name, value)`` options of the unsupervised loss
         (:class:`dfmjax.unsupervised.UnsupervisedConfig` fields: term weights, samples).
+      point_weight: weight of :mod:`dfmjax.point_loss` (a supervised landmark-level loss on
+        the per-vertex features) added to the spectral loss; 0 (default): the paper's loss.
+        Supervised DiffusionNet only.
+      point_samples: landmarks drawn per pair for it (>= 1).
+      point_temperature: its softmax temperature (> 0).
       val_split: the split those pairs come from: ``""`` = the training split itself (a
         sanity check), ``"val"`` = the held-out validation shapes of
         :meth:`dfmjax.datasets.ShapeDataset.split` (train with ``split="fit"``), the split
@@ -58,16 +63,26 @@ class TrainConfig:
     val_split: str = ""
     loss: str = "supervised"
     loss_cfg: Tuple[Tuple[str, Any], ...] = ()
+    point_weight: float = 0.0
+    point_samples: int = 256
+    point_temperature: float = 0.05
 
     def __post_init__(self):
         if self.loss not in ("supervised", "unsupervised"):
             raise DfmError(f"unknown loss {self.loss!r}: expected 'supervised' or 'unsupervised'")
         object.__setattr__(self, "loss_cfg", tuple(sorted(tuple(x) for x in self.loss_cfg)))
-        for name, lo in (("batch_pairs", 1), ("steps", 1), ("seed", 0), ("n_val_pairs", 0)):
+        for name, lo in (("batch_pairs", 1), ("steps", 1), ("seed", 0), ("n_val_pairs", 0), ("point_samples", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise DfmError(f"bad training config (TrainConfig.{name}): {v!r} must be an integer >= {lo}")
-        for name in ("lr", "lr_end"):
+        if not (isinstance(self.point_weight, (int, float)) and 0 <= self.point_weight < float("inf")):
+            raise DfmError(f"bad training config (TrainConfig.point_weight): {self.point_weight!r} must be a "
+                           "finite number >= 0")
+        if self.point_weight and not (self.supervised and self.model.backbone == "diffusionnet"):
+            raise DfmError("bad training config (TrainConfig.point_weight): the point loss needs supervised "
+                           f"training and per-vertex features (DiffusionNet), got loss={self.loss!r}, "
+                           f"backbone={self.model.backbone!r}")
+        for name in ("lr", "lr_end", "point_temperature"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not v > 0 or v != v or v == float("inf"):
                 raise DfmError(f"bad training config (TrainConfig.{name}): {v!r} must be a finite number > 0")

@@ -32,7 +32,7 @@ from dfmjax.losses import spectral_loss
 from dfmjax.model import pair_fmaps
 from dfmjax.train_config import TrainConfig
 
-__all__ = ["PAIR_MAPS", "gt_six_maps", "map_pairs", "make_loss_fn", "train_step_fn", "make_train_step",
+__all__ = ["PAIR_MAPS", "gt_six_maps", "gather_gt", "map_pairs", "make_loss_fn", "train_step_fn", "make_train_step",
            "bank_step_fn", "make_bank_step"]
 
 
@@ -64,6 +64,16 @@ def gt_six_maps(lm_m, sym_m, lm_n, sym_n) -> SixMaps:
     )
 
 
+def gather_gt(gt: tuple, im, in_) -> tuple:
+    """A batch's ground truth from the bank's (:func:`dfmjax.train.gt_arrays`): ``(lm_m, sym_m,
+    lm_n, sym_n)`` ``(B, L, k)`` landmark eigenvectors, then, with the point loss, ``(vts_m,
+    sym_m, vts_n, sym_n)`` ``(B, L)`` landmark vertices; ``im``, ``in_``: ``(B,)`` bank rows."""
+    out = ()
+    for a, b in zip(gt[::2], gt[1::2]):  # (lm_evecs, sym_evecs), then (lm_index, sym_index)
+        out += (a[im], b[im], a[in_], b[in_])
+    return out
+
+
 #: How a step maps its pairs (:func:`make_bank_step`): ``"accumulate"`` (one device: each
 #: pair's loss and gradient in turn, summed in a scan's carry), ``"scan"`` (:func:`jax.lax.map`
 #: of the loss, differentiated as a whole) or ``"vmap"`` (a mesh-sharded step).
@@ -90,7 +100,8 @@ def _pair_loss_parts(cfg: TrainConfig):
     ``prepare(rec_m, rec_n, gt, key) -> (rec_m, rec_n, gt, keys)`` augments the batch (the
     augmentation does not depend on the parameters) and draws one key per pair;
     ``pair_loss(params, rm, rn, gt_i, key_i) -> scalar`` is ONE pair's loss (the spectral
-    loss, or :mod:`dfmjax.unsupervised`'s weighted terms, which ignore ``gt_i``).
+    loss, plus :mod:`dfmjax.point_loss` weighted by ``cfg.point_weight`` when it is set, or
+    :mod:`dfmjax.unsupervised`'s weighted terms, which ignore ``gt_i``).
     """
     mcfg = cfg.model
     mod = mcfg.backbone_module()
@@ -104,7 +115,7 @@ def _pair_loss_parts(cfg: TrainConfig):
         aug = jax.vmap(lambda r, k: mod.augment(r, k, bcfg))
         return aug(rec_m, keys[:b]), aug(rec_n, keys[b:])
 
-    if cfg.supervised:
+    if cfg.supervised and not cfg.point_weight:
         def prepare(rec_m, rec_n, gt, key):
             rec_m, rec_n = augment(rec_m, rec_n, key)
             return rec_m, rec_n, gt, jnp.zeros((rec_m["mask"].shape[0],), jnp.uint32)
@@ -115,16 +126,31 @@ def _pair_loss_parts(cfg: TrainConfig):
 
         return prepare, pair_loss
 
-    from dfmjax.model import shape_features
+    from dfmjax.model import pair_fmaps_from_features, shape_features
+
+    def prepare_keyed(rec_m, rec_n, gt, key):  # augmentation, then one key per pair for the loss
+        k_aug, k_loss = jax.random.split(key)
+        rec_m, rec_n = augment(rec_m, rec_n, k_aug)
+        return rec_m, rec_n, gt, jax.random.split(k_loss, rec_m["mask"].shape[0])
+
+    if cfg.supervised:  # the spectral loss plus the point loss on the same features
+        from dfmjax.point_loss import pair_point_loss
+
+        def pair_loss(params, rm, rn, gt_i, key_i):
+            maps, index = gt_i
+            fm, fn = shape_features(params, mcfg, rm), shape_features(params, mcfg, rn)
+            point = pair_point_loss(fm, fn, rm["mask"], rn["mask"], index, key_i, cfg.point_samples,
+                                    cfg.point_temperature)
+            return spectral_loss(pair_fmaps_from_features(mcfg, rm, rn, fm, fn), maps) + cfg.point_weight * point
+
+        return prepare_keyed, pair_loss
+
     from dfmjax.unsupervised import UnsupervisedConfig, pair_terms, weighted_total
 
     ucfg = UnsupervisedConfig.from_items(cfg.loss_cfg)
 
     def prepare(rec_m, rec_n, gt, key):
-        del gt
-        k_aug, k_loss = jax.random.split(key)
-        rec_m, rec_n = augment(rec_m, rec_n, k_aug)
-        return rec_m, rec_n, None, jax.random.split(k_loss, rec_m["mask"].shape[0])
+        return prepare_keyed(rec_m, rec_n, None, key)
 
     def pair_loss(params, rm, rn, gt_i, key_i):
         del gt_i
@@ -198,7 +224,9 @@ def _guarded_update(cfg: TrainConfig, optimizer: optax.GradientTransformation, p
     loss_and_grads = _loss_and_grads_fn(cfg, pair_map)
 
     def update(params, opt_state, rec_m, rec_n, lm, key):
-        gt = jax.vmap(gt_six_maps)(*lm) if cfg.supervised else None
+        gt = jax.vmap(gt_six_maps)(*lm[:4]) if cfg.supervised else None
+        if cfg.point_weight:  # (maps, landmark vertices) per pair
+            gt = (gt, lm[4:])
         loss, grads = loss_and_grads(params, rec_m, rec_n, gt, key)
         finite = jnp.isfinite(loss) & _all_finite(grads)
         updates, new_opt = optimizer.update(grads, opt_state, params)
@@ -247,12 +275,7 @@ def bank_step_fn(cfg: TrainConfig, optimizer: optax.GradientTransformation, pair
         im, in_ = idx[:, 0], idx[:, 1]
         rec_m = jax.tree_util.tree_map(lambda a: a[im], bank["records"])
         rec_n = jax.tree_util.tree_map(lambda a: a[in_], bank["records"])
-        if cfg.supervised:
-            lm_all, sym_all = bank["lm"]
-            lm = (lm_all[im], sym_all[im], lm_all[in_], sym_all[in_])
-        else:
-            lm = ()
-        return update(params, opt_state, rec_m, rec_n, lm, key)
+        return update(params, opt_state, rec_m, rec_n, gather_gt(bank["lm"], im, in_), key)
 
     return step
 

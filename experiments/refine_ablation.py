@@ -21,7 +21,7 @@ differences are paired. The variants are :class:`dfmjax.refine.RefineConfig` s:
   sub2000_step5 / _step2  both speed levers at once (what a faster Matcher.FAST would be)
   bijective             each map refined with its inverse (zoomout_bijective)
   features<w>[_step5]   feature-guided ZoomOut: the network's per-vertex features, weight w
-                        (0.35, 0.5, 0.7), in every point-map step (RefineConfig.feature_weight)
+                        (0.35, 0.5, 0.7, 1.0), in every point-map step (RefineConfig.feature_weight)
   features05_step5_invself / _sym_ds / _sym_sd
                         feature-guided, with the self maps kept involutions / and the symmetric
                         maps composed from the refined direct and self maps (both orders)
@@ -76,6 +76,7 @@ def variants():
         "features035_step5": RefineConfig(step=5, feature_weight=0.35),
         "features05_step5": RefineConfig(step=5, feature_weight=0.5),
         "features07_step5": RefineConfig(step=5, feature_weight=0.7),
+        "features10_step5": RefineConfig(step=5, feature_weight=1.0),
         "features05": RefineConfig(feature_weight=0.5),
         "features05_step5_k150": RefineConfig(k_end=150, step=5, feature_weight=0.5),
         "features05_step5_k200": RefineConfig(k_end=200, step=5, feature_weight=0.5),

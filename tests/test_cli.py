@@ -135,7 +135,7 @@ def test_config_argument_selects_an_ablation_and_refuses_unknown_ones():
 
 def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     """Each experiments/configs/*.py builds a TrainConfig; the configs derived from faust_wks.py
-    differ from it only in the fields their docstrings name (steps; the split; the preset)."""
+    differ from it only in the fields their docstrings name (steps; the split; the preset; the point loss)."""
     import dataclasses
     import glob
 
@@ -160,6 +160,8 @@ def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     kp = loaded["faust_kpconv.py"]
     assert (kp.model.backbone, dict(kp.model.backbone_cfg)) == ("kpconv", {"preset": "cpu"})
     assert dataclasses.replace(kp, model=base.model) == base
+    point = loaded["faust_wks_point.py"]
+    assert point.point_weight == 1.0 and dataclasses.replace(point, point_weight=0.0) == base
 
 
 def test_evaluate_symmetric_flag_lists_exactly_the_refiners_modes():
