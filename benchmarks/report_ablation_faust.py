@@ -11,8 +11,8 @@ Reads, without running anything:
   refinement levers (ZoomOut per map against the symmetry-aware variants) on 12 validation
   pairs;
 * ``benchmarks/results/refine_10k_*.json``: the same 12 pairs refined from faust_wks_10k's
-  checkpoints, and from faust_wks_large, faust_wks_dnfull, faust_kpconv and faust_wks_point
-  (``refine_large.json``, ``refine_dnfull.json``, ``refine_kpconv.json``, ``refine_point.json``),
+  checkpoints, and from faust_wks_large, faust_wks_dnfull, faust_kpconv and faust_wks_point (weights 0.3, 1, 3)
+  (``refine_large.json``, ``refine_dnfull.json``, ``refine_kpconv.json``, ``refine_point*.json``),
   and faust_wks_10k adapted on the validation shapes without labels (``refine_10k_tta200.json``):
   the training levers after refinement;
 * ``benchmarks/results/consensus_val.json`` (``experiments/consensus_ablation.py``): every
@@ -50,11 +50,16 @@ TRAINING_ROWS = {
     "faust_kpconv": "faust_wks with the paper's backbone: KPConv's cpu preset on xyz instead of DiffusionNet on WKS",
     "faust_wks_point": "faust_wks plus the point loss (dfmjax.point_loss, weight 1: the true vertex of 256 landmarks "
                        "a pair among the other shape's vertices, in the per-vertex features; about 1.5x a step)",
+    "faust_wks_point_w0.3": "faust_wks_point with the point loss's weight 0.3 (faust_wks_point.py:0.3)",
+    "faust_wks_point_w3.0": "faust_wks_point with the point loss's weight 3 (faust_wks_point.py:3.0)",
 }
+#: runs whose config is a config file with an argument, not experiments/configs/<run>.py
+CONFIG_OF = {"faust_wks_point_w0.3": "experiments/configs/faust_wks_point.py:0.3",
+             "faust_wks_point_w3.0": "experiments/configs/faust_wks_point.py:3.0"}
 COMMON_STEP = 500
 # refine_ablation.py outputs for faust_wks_10k's checkpoints, compared with faust_wks on this variant
 SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final", "refine_large", "refine_dnfull",
-                    "refine_kpconv", "refine_point", "refine_10k_tta200")
+                    "refine_kpconv", "refine_point_w0.3", "refine_point", "refine_point_w3.0", "refine_10k_tta200")
 SCHEDULE_VARIANT = "features05_step5"
 
 
@@ -68,7 +73,7 @@ def _run(run):
     if cfg.get("val_split") in (None, "", "test") or not val:
         return None
     last = max(val)
-    return {"config": f"experiments/configs/{run}.py", "loss": cfg.get("loss", "supervised"),
+    return {"config": CONFIG_OF.get(run, f"experiments/configs/{run}.py"), "loss": cfg.get("loss", "supervised"),
             "branches": cfg["model"].get("branches", "independent"), "val_split": cfg["val_split"],
             "steps_run": max(r["step"] for r in recs if "loss" in r), "steps_planned": cfg["steps"],
             "at_common_step": val.get(COMMON_STEP), "last_step": last, "at_last_step": val[last]}

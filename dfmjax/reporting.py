@@ -453,6 +453,8 @@ EXTRA_LEARNED = (
      "faust_wks10k_fg05s5_test380.json"),
     ("Ours, WKS input, faust_wks's settings retrained on all of 000-079, feature-guided ZoomOut (w = 0.5, step 5)",
      "faust_wks_full_fg05s5_test380.json"),
+    ("Ours, WKS input, the point loss at weight 3 (faust_wks_point_w3.0, trained on 000-069; weight chosen on "
+     "validation), feature-guided ZoomOut (w = 0.5, step 5)", "faust_wks_point3_fg05s5_test380.json"),
 )
 
 

@@ -162,6 +162,8 @@ def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     assert dataclasses.replace(kp, model=base.model) == base
     point = loaded["faust_wks_point.py"]
     assert point.point_weight == 1.0 and dataclasses.replace(point, point_weight=0.0) == base
+    point10k = loaded["faust_wks_point_10k.py"]
+    assert dataclasses.replace(point10k, steps=base.steps, point_weight=0.0) == base and point10k.point_weight == 3.0
 
 
 def test_evaluate_symmetric_flag_lists_exactly_the_refiners_modes():
