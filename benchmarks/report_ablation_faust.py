@@ -52,6 +52,7 @@ TRAINING_ROWS = {
                        "a pair among the other shape's vertices, in the per-vertex features; about 1.5x a step)",
     "faust_wks_point_w0.3": "faust_wks_point with the point loss's weight 0.3 (faust_wks_point.py:0.3)",
     "faust_wks_point_w3.0": "faust_wks_point with the point loss's weight 3 (faust_wks_point.py:3.0)",
+    "faust_wks_point_10k": "faust_wks_point_w3.0 on the paper's schedule: 10,000 steps (resumable; runs across sessions)",
 }
 #: runs whose config is a config file with an argument, not experiments/configs/<run>.py
 CONFIG_OF = {"faust_wks_point_w0.3": "experiments/configs/faust_wks_point.py:0.3",
