@@ -180,18 +180,22 @@ def shape_record(padded_inputs: Dict[str, np.ndarray], evecs: np.ndarray, evals:
     return out
 
 
+def _landmarks(dataset, name: str, sym: bool) -> Tuple[np.ndarray, np.ndarray]:
+    """``(L,)`` vertex of each (mirrored) landmark of a shape and ``(L,) bool`` which are real."""
+    vts = dataset.sym_landmarks(name) if sym else dataset.landmarks(name)
+    return vts, np.asarray(dataset.landmark_mask(name, sym=sym), bool)
+
+
 def _landmark_rows(dataset, name: str, kb: int, k: int, sym: bool) -> np.ndarray:
     """``(L, k) float32`` eigenvectors at a shape's (mirrored) landmarks; masked rows zero."""
-    vts = dataset.sym_landmarks(name) if sym else dataset.landmarks(name)
+    vts, mask = _landmarks(dataset, name, sym)
     rows = dataset.basis(name, kb).evecs[vts, :k]
-    mask = np.asarray(dataset.landmark_mask(name, sym=sym), bool)
     return np.where(mask[:, None], rows, 0.0).astype(np.float32)
 
 
 def _landmark_index(dataset, name: str, sym: bool) -> np.ndarray:
     """``(L,) int32`` vertex of each (mirrored) landmark of a shape; -1 on masked rows."""
-    vts = dataset.sym_landmarks(name) if sym else dataset.landmarks(name)
-    mask = np.asarray(dataset.landmark_mask(name, sym=sym), bool)
+    vts, mask = _landmarks(dataset, name, sym)
     return np.where(mask, vts, -1).astype(np.int32)
 
 

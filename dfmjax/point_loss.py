@@ -14,9 +14,9 @@ kinds of map, each in the feature pairing its functional map is solved with
 * symmetric ``m -> n``: ``[F1, F2](m)`` against ``[G2, G1](n)``, ``vts_m[t] -> sym_n[t]``;
 * self-symmetry of ``m``: ``[F1, F2](m)`` against ``[F2, F1](m)``, ``vts_m[t] -> sym_m[t]``.
 
-Features are normalised per channel to unit mean square over the real vertices (as
-:func:`dfmjax.refine.feature_guides` normalises them for the refinement), so ``|a - b|^2 / c``
-is on the scale the refinement compares. Only backbones whose features live on the mesh
+Features are normalised per channel to unit mean square over the real vertices, so
+``|a - b|^2 / c`` is on the scale the refinement compares (:func:`dfmjax.refine.feature_guides`
+normalises the same way, but weights each vertex by its area; this loss weighs them equally). Only backbones whose features live on the mesh
 vertices (DiffusionNet) can use it: :class:`dfmjax.train_config.TrainConfig` refuses the
 others.
 """
