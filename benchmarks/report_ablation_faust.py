@@ -49,7 +49,7 @@ TRAINING_ROWS = {
                         "eigenpairs, 2-layer MLPs; about 5x a step)",
     "faust_kpconv": "faust_wks with the paper's backbone: KPConv's cpu preset on xyz instead of DiffusionNet on WKS",
     "faust_wks_point": "faust_wks plus the point loss (dfmjax.point_loss, weight 1: the true vertex of 256 landmarks "
-                       "a pair among the other shape's vertices, in the per-vertex features; about 1.5x a step)",
+                       "a pair among the other shape's vertices, in the per-vertex features)",
     "faust_wks_point_w0.3": "faust_wks_point with the point loss's weight 0.3 (faust_wks_point.py:0.3)",
     "faust_wks_point_w3.0": "faust_wks_point with the point loss's weight 3 (faust_wks_point.py:3.0)",
     "faust_wks_point_10k": "faust_wks_point_w3.0 on the paper's schedule: 10,000 steps (resumable; runs across sessions)",
