@@ -13,7 +13,11 @@ The same work on both sides, from the same start:
   FAUST_r landmarks, which keep their indices), zero-padded to 30 x 30;
 * ours: :func:`dfmjax.zoomout.zoomout` ``(C_ab, evecs_a, evecs_b, mass_b=...,
   k_end=100, step)``, compiled ahead of time so that the compilation is timed
-  apart (``ours_compile_s``) from the run (``ours_s``);
+  apart (``ours_compile_s``) from the run (``ours_s``), with its default
+  nearest-neighbour search (``nn="auto"``: branch and bound over spatial tiles,
+  :mod:`dfmjax.pruned_nn`, from ``PRUNED_MIN_VERTICES`` on; the row's ``nn``);
+* ours, brute force: the same with ``nn="brute"`` (every distance computed, the
+  search before the pruned one): ``ours_brute_s`` and ``speedup_vs_brute``;
 * pyFM: ``pyFM.refine.zoomout.zoomout_refine(C_ab, evecs_a, evecs_b, nit, step,
   A2=diag(mass_b), return_p2p=True)`` (its brute-force scikit-learn
   nearest-neighbour backend, which it picks above 8 dimensions);
@@ -63,14 +67,15 @@ def _child(who: str, npz: str, out: str, k_end: int, step: int, chunk: int) -> N
     C0, ea, eb, mb = d["C0"], d["evecs_a"], d["evecs_b"], d["mass_b"]
     nit = -(-(k_end - C0.shape[0]) // step)
     rec = {}
-    if who == "ours":
+    if who in ("ours", "ours_brute"):
         import jax.numpy as jnp
 
-        from dfmjax.zoomout import _zoomout_jit  # the jitted body of zoomout(), for an AOT split
+        from dfmjax.zoomout import _resolve_nn, _zoomout_jit  # the jitted body of zoomout(), for an AOT split
 
         args = (jnp.asarray(C0, jnp.float32), jnp.asarray(ea, jnp.float32), jnp.asarray(eb, jnp.float32),
                 jnp.asarray(mb, jnp.float32), None, None)
-        kw = dict(k_end=k_end, step=step, chunk=chunk, width_quantum=16)
+        rec["nn"] = "brute" if who == "ours_brute" else _resolve_nn("auto", len(ea), len(eb))
+        kw = dict(k_end=k_end, step=step, chunk=chunk, width_quantum=16, nn=rec["nn"])
         t0 = time.perf_counter()
         compiled = _zoomout_jit.lower(*args, **kw).compile()
         rec["compile_s"] = time.perf_counter() - t0
@@ -121,7 +126,7 @@ def main(argv=None):
     p.add_argument("--skip_pyfm", action="store_true", help="time ours only")
     p.add_argument("--out", default=os.path.join(REPO, "benchmarks", "results", "zoomout_scale.json"))
     # Child mode (internal).
-    p.add_argument("--child", choices=("ours", "pyfm"), help=argparse.SUPPRESS)
+    p.add_argument("--child", choices=("ours", "ours_brute", "pyfm"), help=argparse.SUPPRESS)
     p.add_argument("--npz", help=argparse.SUPPRESS)
     p.add_argument("--child_out", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
@@ -153,8 +158,8 @@ def main(argv=None):
         description=(
             f"ZoomOut {a.k_start}->{a.k_end} step {a.step} ({nit} iterations + the final point map) between "
             f"{sa} and {sb} subdivided s^2-fold, from the ground-truth map at k={a.init_k}; dfmjax.zoomout "
-            "(AOT-compiled, compile timed apart) vs pyFM zoomout_refine with A2=mass, each in its own child "
-            "process (peak RSS = that process's own VmHWM)"
+            "(AOT-compiled, compile timed apart; its default search, and brute force) vs pyFM zoomout_refine "
+            "with A2=mass, each in its own child process (peak RSS = that process's own VmHWM)"
         ),
         settings=dict(shapes=a.shapes, factors=a.factors, k_start=a.k_start, k_end=a.k_end, step=a.step,
                       init_k=a.init_k, chunk=a.chunk, pyfm_timeout_s=a.pyfm_timeout),
@@ -182,7 +187,10 @@ def main(argv=None):
             print(f"s={s}: {n_a} / {n_b} vertices, bases {basis_s:.1f}s", flush=True)
             load = os.getloadavg()[0]
             ours, ours_wall = _run_child("ours", npz, tmp, a, None)
-            print(f"  ours {ours['run_s']:.1f}s (+ compile {ours['compile_s']:.1f}s), peak {ours['peak_rss_gb']:.2f} GB", flush=True)
+            print(f"  ours ({ours['nn']}) {ours['run_s']:.1f}s (+ compile {ours['compile_s']:.1f}s), "
+                  f"peak {ours['peak_rss_gb']:.2f} GB", flush=True)
+            brute = ours if ours["nn"] == "brute" else _run_child("ours_brute", npz, tmp, a, None)[0]
+            print(f"  ours (brute) {brute['run_s']:.1f}s, peak {brute['peak_rss_gb']:.2f} GB", flush=True)
             pyfm, pyfm_wall = (None, None) if a.skip_pyfm else _run_child("pyfm", npz, tmp, a, a.pyfm_timeout)
             if pyfm is not None:
                 print(f"  pyFM {pyfm['run_s']:.1f}s, peak {pyfm['peak_rss_gb']:.2f} GB", flush=True)
@@ -196,7 +204,10 @@ def main(argv=None):
             flops = zoomout_flops(n_a, n_b, a.k_start, a.k_start, a.k_end, a.step)
             row = dict(
                 factor=s, n_vertices=int(max(n_a, n_b)), n_a=int(n_a), n_b=int(n_b),
-                ours_s=ours["run_s"], ours_compile_s=ours["compile_s"],
+                nn=ours["nn"], ours_s=ours["run_s"], ours_compile_s=ours["compile_s"],
+                ours_brute_s=brute["run_s"], speedup_vs_brute=brute["run_s"] / ours["run_s"],
+                brute_p2p_agreement=float((ours["p2p"] == brute["p2p"]).mean()),
+                landmark_euclidean_error_x100_brute=lm_error(brute["p2p"]),
                 pyfm_s=None if pyfm is None else pyfm["run_s"],
                 pyfm_stopped_at_s=None if (pyfm is not None or a.skip_pyfm) else a.pyfm_timeout,
                 speedup_vs_pyfm=None if pyfm is None else pyfm["run_s"] / ours["run_s"],

@@ -36,7 +36,7 @@ them), then re-renders as ``--from_committed`` does.
 
 ``--from_committed`` runs nothing: it re-renders every committed table
 (``reproduce_faust.md``, ``robustness.md``, ``demo.md`` in ``--out_dir``) from the
-committed per-pair records (dfmjax.reporting.render_committed), and the README
+committed per-pair records (dfmjax.rerender.render_committed), and the README
 tables marked as rendered from them; cells whose records are not committed read
 "no per-pair record". With the default ``--out_dir`` it also runs the two report
 renderers beside it (``report_unsupervised.py``: ``unsupervised.md``;
@@ -188,9 +188,9 @@ def plot_curves(curves, out_dir, name, n_pairs):
 def from_committed(out_dir):
     """Re-render every committed table in ``out_dir`` from its committed per-pair records."""
     from dfmjax.cache import atomic_write_text
-    from dfmjax.reporting import render_committed
+    from dfmjax.rerender import render_committed
 
-    from dfmjax.reporting import refresh_readme
+    from dfmjax.rerender import refresh_readme
 
     texts = render_committed(out_dir)
     for name, text in texts.items():

@@ -45,9 +45,10 @@ def _refinement_key(matcher) -> Dict:
     from dfmjax.refine import RefineConfig
 
     rc = getattr(matcher, "refinement", None)
-    if rc is None or rc == RefineConfig(k_end=rc.k_end, step=rc.step):
-        return {}
-    return {"refinement": rc.record()}
+    key = {} if rc is None or rc == RefineConfig(k_end=rc.k_end, step=rc.step) else {"refinement": rc.record()}
+    if getattr(matcher, "readout_feature_weight", 0.0):
+        key["readout_feature_weight"] = matcher.readout_feature_weight
+    return key
 
 
 def evaluate(
@@ -70,8 +71,9 @@ def evaluate(
 ) -> Dict:
     """Evaluate ``matcher`` (a :class:`dfmjax.inference.Matcher`) on ``pairs`` of ``dataset``.
 
-    Returns a JSON-able dict with keys ``raw`` and (if ``refine``) ``zoomout``,
-    each holding mean ``direct``, ``symmetric``, ``self_symmetry`` errors (x100)
+    Returns a JSON-able dict with keys ``raw``, ``readout`` (when the matcher has a
+    ``readout_feature_weight``: the maps read out with the features, no refinement) and
+    (if ``refine``) ``zoomout``, each holding mean ``direct``, ``symmetric``, ``self_symmetry`` errors (x100)
     and ``per_pair`` / ``per_shape`` values, plus ``n_pairs``, ``geodesics``,
     ``wall_time_s`` and ``_landmark_errors`` (per-landmark normalised errors, for
     curves; drop before writing JSON).
@@ -120,7 +122,8 @@ def evaluate(
     my_pairs = [i for i, (_, b) in enumerate(pairs) if owner[b] == part]
     self_set = set(names if self_shapes is None else self_shapes)
     my_shapes = [n for n in names if owner[n] == part and n in self_set and dataset.has_symmetry(n)]
-    stages = ["raw"] + (["zoomout"] if refine else [])
+    readout = bool(getattr(matcher, "readout_feature_weight", 0.0))
+    stages = ["raw"] + (["readout"] if readout else []) + (["zoomout"] if refine else [])
     pair_kinds = (("direct", "direct_ab"), ("symmetric", "symmetric_ab"))
     self_kinds = (("self_symmetry", "self_a"),)
     jobs = [(pairs[i][0], pairs[i][1], pair_kinds) for i in my_pairs] + [(n, n, self_kinds) for n in my_shapes]
@@ -143,7 +146,7 @@ def evaluate(
     todo = [j for j in jobs if (j[0], j[1]) not in done]
     my_names = sorted({n for a, b, _ in todo for n in (a, b)})
     prepared, desc, feats = {}, {}, {}
-    guided = refine and bool(getattr(getattr(matcher, "refinement", None), "feature_weight", 0))
+    guided = readout or (refine and bool(getattr(getattr(matcher, "refinement", None), "feature_weight", 0)))
     for n in tqdm(my_names, desc="descriptors", disable=not progress, file=sys.stderr):
         prepared[n] = matcher.prepare(dataset.mesh(n))
         desc[n] = matcher.descriptors(prepared[n])
@@ -177,7 +180,7 @@ def evaluate(
                   file=sys.stderr)
     for (a, b, kinds), r in bar:
         rec = {}
-        for stage, maps in (("raw", r.raw), ("zoomout", r.refined)):
+        for stage, maps in (("raw", r.raw), ("readout", r.readout), ("zoomout", r.refined)):
             if stage in stages:
                 rec[stage] = {kind: (landmark_errors(maps[w], gt(a, b, kind), geo_of(b)),
                                      maps[w] if save_maps else None) for kind, w in kinds}
@@ -197,14 +200,15 @@ def evaluate(
     write = bool(save_maps) and (not shard_processes or jax.process_index() == 0)
     written = [] if written is None else written
     if write:
-        os.makedirs(os.path.join(save_maps, "raw"), exist_ok=True)
+        for stage in stages:
+            os.makedirs(save_maps if stage == "zoomout" else os.path.join(save_maps, stage), exist_ok=True)
 
     def emit(stage, rec, row, stem):
         for kind, (e, p2p) in rec[stage].items():
             lm_err[stage][kind].append(e)
             row[kind] = float(100 * e.mean())
             if write:
-                d = os.path.join(save_maps, "raw") if stage == "raw" else save_maps
+                d = save_maps if stage == "zoomout" else os.path.join(save_maps, stage)
                 written.append(os.path.join(d, f"{stem}.{kind}.txt"))
                 save_point_map(written[-1], p2p)
 

@@ -60,11 +60,14 @@ class MatchResult:
 
     ``fmaps`` fields follow :class:`dfmjax.fmaps.SixMaps` with M = a, N = b.
     ``raw`` / ``refined``: point-map name (:data:`POINT_MAPS`) -> ``(n_src,) int64``.
+    ``readout``: the same names, read out from the raw functional maps and the per-vertex
+    features together (``Matcher(readout_feature_weight=w)``; empty when w = 0).
     """
 
     fmaps: SixMaps
     raw: Dict[str, np.ndarray]
     refined: Dict[str, np.ndarray]
+    readout: Dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
 
 def _check_finite(name_a: str, name_b: str, maps, refined_ok) -> None:
@@ -96,12 +99,19 @@ class Matcher:
         instead of 70); on the validation split its errors are within 1% of the paper's
         refinement, the symmetric maps 2% better (``benchmarks/results/refine_ablation.md``,
         ``sub2000_step5``; speed: ``matcher.json``).
+      readout_feature_weight: when > 0, :meth:`match_prepared` also gives the feature
+        read-out (``MatchResult.readout``): each raw functional map's one nearest-neighbour
+        step at the network's k, with the per-vertex features beside the spectral embedding
+        at this weight (:func:`dfmjax.refine.feature_guides`; a ZoomOut of no iteration), in
+        the pairing the map was solved with. No refinement: the network's output read with
+        its features as well as its functional map.
     """
 
     FAST = RefineConfig(n_samples=2000, step=5)
 
     def __init__(self, model: ModelConfig, params, k_refine: int = 100, zoomout_step: Optional[int] = None,
-                 quantum: int = 512, use_cache: bool = True, refinement: Optional[RefineConfig] = None):
+                 quantum: int = 512, use_cache: bool = True, refinement: Optional[RefineConfig] = None,
+                 readout_feature_weight: float = 0.0):
         self.model = model
         self.params = params
         self.k_refine = int(k_refine)
@@ -109,6 +119,9 @@ class Matcher:
         self.zoomout_step = int(base.step if zoomout_step is None else zoomout_step)
         self.refinement = dataclasses.replace(base, k_end=max(self.k_refine, 1), step=self.zoomout_step)
         self.quantum = int(quantum)
+        self.readout_feature_weight = float(readout_feature_weight)
+        if not self.readout_feature_weight >= 0:
+            raise ValueError(f"readout_feature_weight must be >= 0, got {readout_feature_weight}")
         self.use_cache = use_cache
         self._mod = model.backbone_module()
         self._bcfg = model.backbone_config()
@@ -194,15 +207,18 @@ class Matcher:
                     field, src, tgt = P2P_SPEC[name]
                     # p2p from C_src->tgt sends tgt vertices to src vertices.
                     raw[name] = p2p_from_fmap(getattr(maps, field), ev[src][0], ev[tgt][0], mask_a=ev[src][1])
-                refined, refined_ok = {}, {}
+                refined, refined_ok, readout = {}, {}, {}
+                shapes = {"a": {"evecs": evecs_a, "mask": mask_a, "mass": mass_a, "samples": samp_a,
+                                "features": feats_a},
+                          "b": {"evecs": evecs_b, "mask": mask_b, "mass": mass_b, "samples": samp_b,
+                                "features": feats_b}}
                 if refine:
-                    shapes = {"a": {"evecs": evecs_a, "mask": mask_a, "mass": mass_a, "samples": samp_a,
-                                    "features": feats_a},
-                              "b": {"evecs": evecs_b, "mask": mask_b, "mass": mass_b, "samples": samp_b,
-                                    "features": feats_b}}
                     refined, C_end = refine_six(maps, shapes, which, rcfg, return_fmaps=True)
                     refined_ok = {name: jnp.isfinite(C).all() for name, C in C_end.items()}
-                return maps, raw, (refined, refined_ok)
+                if self.readout_feature_weight:  # a ZoomOut of no iteration: the read-out alone
+                    readout = refine_six(maps, shapes, which, RefineConfig(
+                        k_end=k, feature_weight=self.readout_feature_weight))
+                return maps, raw, (refined, refined_ok), readout
 
             self._pair_jit[key] = jax.jit(fn)
         return self._pair_jit[key]
@@ -219,10 +235,10 @@ class Matcher:
         desc_b = self.descriptors(b) if desc_b is None else desc_b
         refine = refine and self.k_refine > self.model.k
         feats = (None, None)
-        if refine and self.refinement.feature_weight:
+        if (refine and self.refinement.feature_weight) or self.readout_feature_weight:
             feats = (self.vertex_features(a) if feats_a is None else feats_a,
                      self.vertex_features(b) if feats_b is None else feats_b)
-        maps, raw, (refined, refined_ok) = self._pair_fn(which, refine)(
+        maps, raw, (refined, refined_ok), readout = self._pair_fn(which, refine)(
             desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask, a.mass, b.mass, a.samples, b.samples,
             *feats
         )
@@ -233,7 +249,7 @@ class Matcher:
             return {name: np.asarray(v)[: n_of[P2P_SPEC[name][2]]].astype(np.int64) for name, v in d.items()}
 
         maps = SixMaps(*(np.asarray(m) for m in maps))
-        return MatchResult(maps, cut(raw), cut(refined))
+        return MatchResult(maps, cut(raw), cut(refined), cut(readout))
 
     def adapted(self, meshes: Sequence[Mesh], adapt=200, progress: bool = False) -> "Matcher":
         """A matcher whose weights are fine-tuned on ``meshes`` (a pair or a collection) with

@@ -5,7 +5,8 @@ Conventions (pyFM's): ``C_ab`` maps functions on a to functions on b, shape
 ``n_b`` whose entry ``y`` is the index of a vertex of a.
 
 * :func:`nn_query` — exact nearest neighbours by brute force, in bounded-memory
-  chunks of queries (never an ``n x m`` distance matrix), jit-compiled.
+  chunks of queries (never an ``n x m`` distance matrix), jit-compiled (the exact
+  search that skips most distances on large meshes: :mod:`dfmjax.pruned_nn`).
 * :func:`p2p_from_fmap` — ``C_ab`` to ``p2p_ba``: vertex ``y`` of b goes to the
   vertex ``x`` of a whose row of ``evecs_a C_ab^T`` is nearest to row ``y`` of
   ``evecs_b`` (the convention of pyFM and of the original functional-maps paper).

@@ -3,25 +3,22 @@
 Every committed table of the project is a pure function of committed per-pair
 records (docs/method.md §5); the benchmark and experiment scripts compute the
 records and call this module to aggregate and render them, and
-``benchmarks/reproduce.py --from_committed`` re-renders every table from the
-committed records alone. Nothing here runs a model or computes a geodesic.
+:mod:`dfmjax.rerender` (``benchmarks/reproduce.py --from_committed``) re-renders every
+table from the committed records alone. Nothing here runs a model or computes a geodesic.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from dfmjax.robustness import robustness_aggregate, robustness_markdown
 from dfmjax.codekey import code_key  # noqa: F401 - re-exported (result caches of the scripts)
 
 __all__ = [
     "code_key", "mean", "subset", "COLUMNS", "TARGETS", "BEYOND_TARGETS", "PAPER_ROWS", "learned_row",
-    "baseline_rows", "target_met", "target_summary", "reproduce_table", "reproduce_markdown", "demo_table",
-    "demo_markdown", "render_committed",
+    "baseline_rows", "target_met", "target_summary", "reproduce_table", "reproduce_markdown",
 ]
 
 
@@ -70,6 +67,8 @@ EXTRA_COLUMNS = ("symmetric_raw", "self_symmetry_raw")
 COLUMN_SOURCE = {"direct_raw": ("raw", "direct"), "direct_zoomout": ("zoomout", "direct"),
                  "symmetric_zoomout": ("zoomout", "symmetric"), "self_symmetry_zoomout": ("zoomout", "self_symmetry"),
                  "symmetric_raw": ("raw", "symmetric"), "self_symmetry_raw": ("raw", "self_symmetry")}
+#: the feature read-out's columns (``evaluate.py --readout_feature_weight``: no refinement)
+READOUT_SOURCE = {f"{k}_readout": ("readout", k) for k in ("direct", "symmetric", "self_symmetry")}
 TARGETS = {c: PAPER_ROWS["Ours (paper)"][c] for c in COLUMNS}
 #: Issue 14's targets beyond the paper (x100, all 380 test pairs).
 BEYOND_TARGETS = {"direct_raw": 2.5, "direct_zoomout": 1.5, "symmetric_zoomout": 2.3, "self_symmetry_zoomout": 2.0}
@@ -88,7 +87,7 @@ BASELINE_SPECS = {WKS_ZO: ("wks", None, "baselines"), AXIOMATIC: ("axiomatic", "
 
 
 def learned_row(results: Sequence[Tuple[str, Mapping]], pairs: Optional[Iterable] = None,
-                shapes: Optional[Iterable[str]] = None) -> Tuple[Dict, Dict]:
+                shapes: Optional[Iterable[str]] = None, columns: Mapping = COLUMN_SOURCE) -> Tuple[Dict, Dict]:
     """The learned model's row from evaluation records (the output of ``experiments/evaluate.py``).
 
     Args:
@@ -97,6 +96,7 @@ def learned_row(results: Sequence[Tuple[str, Mapping]], pairs: Optional[Iterable
         stage's records (and every requested pair).
       pairs: restrict to these ``(source, target)`` pairs (default: all records).
       shapes: restrict the self-symmetry to these shapes (default: all records).
+      columns: ``{column: (stage, kind)}`` (default :data:`COLUMN_SOURCE`).
 
     Returns:
       ``(row, sources)``: ``row[column]`` a mean (x100) or None where no result has records;
@@ -107,7 +107,7 @@ def learned_row(results: Sequence[Tuple[str, Mapping]], pairs: Optional[Iterable
     keep = None if shapes is None else set(shapes)
     row, sources = {}, {}
     n_pairs = None
-    for col, (stage, kind) in COLUMN_SOURCE.items():
+    for col, (stage, kind) in columns.items():
         row[col], sources[col] = None, None
         for label, res in results:
             st = res.get(stage) or {}
@@ -217,6 +217,8 @@ def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Opti
     for name, label, res in extra_learned:
         row, src = learned_row([(label, res)])
         row.update(source="measured")
+        if "readout" in res:
+            row.update(learned_row([(label, res)], columns=READOUT_SOURCE)[0])
         rows[name], records[name] = row, src
     b_rows = baseline_rows(baseline_items or [], baseline_pairs, pyfm_pairs)
     for name, row in b_rows.items():
@@ -339,6 +341,17 @@ def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reprod
         lines += ["", "Issue 14's targets beyond the paper (" + ", ".join(
             f"{COLUMN_LABELS[c]} {BEYOND_TARGETS[c]}" for c in COLUMNS) + "), met or missed by how much:", ""]
         lines += [f"- {n}: {target_summary(r, target_met(r, BEYOND_TARGETS), BEYOND_TARGETS)}" for n, r in beyond]
+    readout = [(n, r) for n, r in rows.items() if r.get("direct_readout") is not None]
+    if readout:
+        lines += ["", "The feature read-out of the same evaluation (no refinement: each raw functional map read out "
+                  "once at k = 30 with the network's per-vertex features beside its spectral embedding, "
+                  "`evaluate.py --readout_feature_weight`), against the raw target (direct "
+                  f"{BEYOND_TARGETS['direct_raw']}):", ""]
+        lines += [f"- {n}: direct {_fmt(r['direct_readout'])} ("
+                  + ("met" if r["direct_readout"] <= BEYOND_TARGETS["direct_raw"] else
+                     f"misses by {r['direct_readout'] - BEYOND_TARGETS['direct_raw']:.2f}")
+                  + f"), symmetric {_fmt(r['symmetric_readout'])}, self-symmetry "
+                  f"{_fmt(r['self_symmetry_readout'])}" for n, r in readout]
     missing = [(name, c) for name, row in rows.items() if row["source"] == "measured"
                for c in COLUMNS if row.get(c) is None and old_rows.get(name, {}).get(c) is not None]
     if missing:
@@ -389,50 +402,6 @@ def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reprod
 
 
 # ---------------------------------------------------------------------------------------------
-# The demo table (experiments/demo.py)
-# ---------------------------------------------------------------------------------------------
-
-DEMO_ROWS = (("untrained network", "untrained", "raw"), ("trained", "trained", "raw"),
-             ("trained + ZoomOut", "trained", "zoomout"))
-
-
-def demo_table(demo: Mapping) -> Dict[str, Dict[str, Optional[float]]]:
-    """The demo's three rows (direct, symmetric, self-symmetry) from its per-pair records
-    (None where ``demo.json`` holds no records)."""
-    recs = demo.get("records") or {}
-    out = {}
-    for label, which, stage in DEMO_ROWS:
-        st = (recs.get(which) or {}).get(stage) or {}
-        pp, ps = st.get("per_pair"), st.get("per_shape")
-        out[label] = {"direct": None if pp is None else mean(r["direct"] for r in pp),
-                      "symmetric": None if pp is None else mean(r["symmetric"] for r in pp),
-                      "self_symmetry": None if ps is None else mean(r["self_symmetry"] for r in ps)}
-    return out
-
-
-def demo_markdown(demo: Mapping) -> str:
-    """The demo table (``demo.md``), every number the mean of ``demo.json``'s per-pair records."""
-    t = demo_table(demo)
-    n_tr, n_te = demo.get("n_train", "?"), demo.get("n_test", "?")
-    lines = [
-        "# The demo on the generated family (x100)",
-        "",
-        f"Command: `{demo.get('command', 'python experiments/demo.py')}`; generator version "
-        f"{demo.get('generator_version', '?')}; {demo.get('steps')} steps, {n_tr} training and {n_te} held-out "
-        f"shapes, {demo.get('n_pairs')} held-out pairs, {demo.get('geodesics')} geodesics, "
-        f"{demo.get('wall_time_s', 0) / 60:.1f} min. Every number is the mean of the per-pair (per-shape) "
-        "records in `demo.json`.",
-        "",
-        "| generated family (×100) | direct | symmetric | self-symmetry |",
-        "|---|---|---|---|",
-    ]
-    for label, row in t.items():
-        lines.append(f"| {label} | " + " | ".join(NO_RECORD if row[k] is None else f"{row[k]:.3g}"
-                                                   for k in ("direct", "symmetric", "self_symmetry")) + " |")
-    return "\n".join(lines) + "\n"
-
-
-# ---------------------------------------------------------------------------------------------
 # Re-rendering every committed table
 # ---------------------------------------------------------------------------------------------
 
@@ -456,88 +425,3 @@ EXTRA_LEARNED = (
     ("Ours, WKS input, the point loss at weight 3 (faust_wks_point_w3.0, trained on 000-069; weight chosen on "
      "validation), feature-guided ZoomOut (w = 0.5, step 5)", "faust_wks_point3_fg05s5_test380.json"),
 )
-
-
-def _load(path: str):
-    with open(path) as f:
-        return json.load(f)
-
-
-def render_committed(results_dir: str) -> Dict[str, str]:
-    """Every committed table, re-rendered from the committed records in ``results_dir``
-    (``benchmarks/results``): ``{file name: Markdown}`` for ``reproduce_faust.md``,
-    ``robustness.md`` and ``demo.md``, each only where its inputs are there.
-
-    Inputs: ``reproduce_faust.json`` (the run's summary and, when the run kept them, its
-    ``records``) with the learned model's evaluation records (``records.learned_files``,
-    default :data:`LEARNED_RECORD_FILES`, the ones present); ``robustness.json``
-    (``per_pair`` and ``meta``); ``demo.json`` (``records``).
-    """
-    out = {}
-    path = os.path.join(results_dir, "reproduce_faust.json")
-    if os.path.isfile(path):
-        summary = _load(path)
-        rec = summary.get("records") or {}
-        files = rec.get("learned_files") or [f for f in LEARNED_RECORD_FILES
-                                            if os.path.isfile(os.path.join(results_dir, f))]
-        learned = [(f, _load(os.path.join(results_dir, f))) for f in files]
-        pairs = summary.get("pairs", {})
-        b_pairs = pairs.get("baseline_subset")
-        if not isinstance(b_pairs, list):  # "all evaluated pairs": the learned model's
-            b_pairs = pairs.get("learned_subset") if isinstance(pairs.get("learned_subset"), list) else \
-                [(r["source"], r["target"]) for r in learned[0][1]["raw"]["per_pair"]] if learned else []
-        p_pairs = pairs.get("pyfm_subset", [])
-        subsets = {k: (b_pairs if k == "on_baseline_subset" else p_pairs)
-                   for k in ("on_baseline_subset", "on_pyfm_subset") if summary.get(k)}
-        extra = [(name, f, _load(os.path.join(results_dir, f))) for name, f in EXTRA_LEARNED
-                 if os.path.isfile(os.path.join(results_dir, f))]
-        table = reproduce_table(learned, rec.get("baselines"), b_pairs, p_pairs, subsets, extra_learned=extra)
-        names = {f: f"`{f}`" + (" (raw maps only)" if "zoomout" not in dict(learned)[f] else "") for f in files}
-        names.update({f: f"`{f}`" for _, f, _ in extra})
-        names["records"] = "`reproduce_faust.json` (`records`)"
-        out["reproduce_faust.md"] = reproduce_markdown(summary, table, "reproduce_faust", names)
-    path = os.path.join(results_dir, "robustness.json")
-    if os.path.isfile(path):
-        rob = _load(path)
-        meta = rob["meta"]
-        res = robustness_aggregate(rob["per_pair"], meta["stages"], meta["kinds"], meta["levels"])
-        out["robustness.md"] = robustness_markdown(res, meta)
-    path = os.path.join(results_dir, "demo.json")
-    if os.path.isfile(path):
-        out["demo.md"] = demo_markdown(_load(path))
-    return out
-
-
-_MARK = "<!-- rendered from benchmarks/results/"
-
-
-def refresh_readme(readme: str, texts: Mapping[str, str]) -> str:
-    """Refresh the README tables marked ``<!-- rendered from benchmarks/results/X -->``: each
-    row becomes the row of X's table (same header) with the same first cell, so quoted
-    tables follow their re-rendered sources (``tests/test_reporting.py`` checks they do)."""
-    lines = readme.split("\n")
-    out, i = [], 0
-    while i < len(lines):
-        out.append(lines[i])
-        if lines[i].startswith(_MARK) and lines[i].endswith("-->"):
-            src = texts.get(lines[i][len(_MARK):-3].strip())
-            j = i + 1
-            block = []
-            while j < len(lines) and lines[j].startswith("|"):
-                block.append(lines[j])
-                j += 1
-            if src is not None and block:
-                src_lines = src.split("\n")
-                if block[0] in src_lines:
-                    k = src_lines.index(block[0])
-                    table = []
-                    while k < len(src_lines) and src_lines[k].startswith("|"):
-                        table.append(src_lines[k])
-                        k += 1
-                    by_first = {t.split("|")[1].strip(): t for t in table[2:]}
-                    block = block[:2] + [by_first.get(b.split("|")[1].strip(), b) for b in block[2:]]
-            out.extend(block)
-            i = j
-            continue
-        i += 1
-    return "\n".join(out)

@@ -34,6 +34,14 @@ import numpy as np
 from jax import lax
 
 from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core
+from dfmjax.pruned_nn import nn_pruned_core, spatial_tiles
+
+#: ``nn="auto"`` searches by branch and bound (:mod:`dfmjax.pruned_nn`) when both shapes have
+#: at least this many vertices, by brute force below. The cross-over, about 8.5k vertices, comes
+#: from one uncommitted measurement on random vertex subsets of a subdivided FAUST_r pair, on a
+#: loaded machine (pruned/brute time 1.4 at 7k, 0.75 at 10k, 0.6 at 15k);
+#: ``benchmarks/results/zoomout_scale.json`` times both searches at 5k and from 20k up.
+PRUNED_MIN_VERTICES = 10000
 
 __all__ = [
     "zoomout_schedule",
@@ -90,9 +98,27 @@ def _widen(C, w: int, w_prev: int):
     return C[:w, :w] if w <= w_prev else jnp.pad(C, ((0, w - w_prev), (0, w - w_prev)))
 
 
-@functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum", "involutive"))
+def _nn_search(nn: str, phi_a, phi_b, mask_a, mask_b, chunk: int):
+    """``search(emb_a, emb_b) -> p2p (n_b,)`` for ZoomOut's point-map steps: brute force, or
+    branch and bound over tiles cut once on the first 20 eigenvectors of each shape."""
+    if nn == "brute":
+        return lambda emb_a, emb_b: nn_core(emb_a, emb_b, mask_a, chunk)
+    tiles_a = spatial_tiles(phi_a[:, :20], mask_a)
+    chunks_b = spatial_tiles(phi_b[:, :20], mask_b, chunk)
+    return lambda emb_a, emb_b: nn_pruned_core(emb_a, emb_b, tiles_a, chunks_b)
+
+
+def _resolve_nn(nn: str, n_a: int, n_b: int) -> str:
+    if nn not in ("auto", "brute", "pruned"):
+        raise ValueError(f"nn must be 'auto', 'brute' or 'pruned', got {nn!r}")
+    if nn == "auto":
+        return "pruned" if min(n_a, n_b) >= PRUNED_MIN_VERTICES else "brute"
+    return nn
+
+
+@functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum", "involutive", "nn"))
 def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, guide_a=None, guide_b=None, *, k_end, step, chunk,
-                 width_quantum, involutive=False):
+                 width_quantum, involutive=False, nn="brute"):
     k_b0, k_a0 = C0.shape
     ka, kb = zoomout_schedule(k_a0, k_b0, k_end, step)
     segs = _segments(ka, kb, k_end, width_quantum)
@@ -126,6 +152,8 @@ def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, guide_a=None, gui
         r = jnp.where(active, r_b[:w, :w], jnp.eye(w, dtype=f32))
         return jax.scipy.linalg.solve_triangular(r, g, lower=False)
 
+    search = _nn_search(nn, phi_a, phi_b, mask_a, mask_b, chunk)
+
     def point_map(C, pa, pb, kb_t, w):
         cols = lax.broadcasted_iota(jnp.int32, (1, w), 1) < kb_t
         emb_a = pa @ C.T  # (n_a, w): C is zero outside its active block
@@ -133,7 +161,7 @@ def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, guide_a=None, gui
         if guide_a is not None:  # feature-guided: the guides' distance is added to the spectral one
             emb_a = jnp.concatenate([emb_a, guide_a.astype(f32)], axis=1)
             emb_b = jnp.concatenate([emb_b, guide_b.astype(f32)], axis=1)
-        return nn_core(emb_a, emb_b, mask_a, chunk)
+        return search(emb_a, emb_b)
 
     C = jnp.zeros((k_end, k_end), f32).at[:k_b0, :k_a0].set(jnp.asarray(C0, f32))
     w_prev = k_end
@@ -178,6 +206,7 @@ def zoomout(
     samples_b=None,
     guide_a=None,
     guide_b=None,
+    nn: str = "auto",
 ):
     """Refine a functional map a -> b with ZoomOut.
 
@@ -208,6 +237,11 @@ def zoomout(
         included, sends vertex y of b to the vertex x of a minimising
         ``|(Phi_a C_ab^T)[x] - Phi_b[y]|^2 + |guide_a[x] - guide_b[y]|^2`` (feature-guided
         ZoomOut); the refits are unchanged. Without them: plain ZoomOut.
+      nn: the nearest-neighbour search of the point-map steps: ``"brute"``
+        (:func:`dfmjax.pointmaps.nn_core`), ``"pruned"`` (branch and bound over spatial tiles,
+        :mod:`dfmjax.pruned_nn`: the same neighbours up to float32 rounding of near-ties,
+        several times faster at 100k vertices) or ``"auto"`` (pruned when both point sets the
+        iterations run on have :data:`PRUNED_MIN_VERTICES` or more).
 
     Returns:
       ``(C_ab (k_end, k_end) float32, p2p_ba (n_b,) int32)``: the refined map
@@ -237,7 +271,8 @@ def zoomout(
         ev_a, ev_b = jnp.asarray(evecs_a, jnp.float32), jnp.asarray(evecs_b, jnp.float32)
         g = (None, None) if guide_a is None else (guide_a[sa], guide_b[sb])
         C_end, _ = _zoomout_jit(C_ab, ev_a[sa], ev_b[sb], None, None, None, *g, k_end=int(k_end), step=int(step),
-                                chunk=int(chunk), width_quantum=wq, involutive=bool(involutive))
+                                chunk=int(chunk), width_quantum=wq, involutive=bool(involutive),
+                                nn=_resolve_nn(nn, sa.shape[0], sb.shape[0]))
         from dfmjax.pointmaps import p2p_from_fmap
 
         mask = None if mask_a is None else jnp.asarray(mask_a, jnp.float32)
@@ -257,6 +292,7 @@ def zoomout(
         chunk=int(chunk),
         width_quantum=wq,
         involutive=bool(involutive),
+        nn=_resolve_nn(nn, evecs_a.shape[0], evecs_b.shape[0]),
     )
 
 

@@ -5,9 +5,9 @@ Usage:
       --data_root ../shared/data/FAUST_r --pairs test --out results/faust_test.json \
       [--save_maps results/maps]
 
-Writes the JSON (keys ``raw`` and ``zoomout``, each with mean ``direct``,
-``symmetric``, ``self_symmetry`` errors x100 and ``per_pair`` values, plus
-``n_pairs``, ``checkpoint``, ``data_root``, ``geodesics``) and cumulative
+Writes the JSON (keys ``raw``, ``zoomout`` and, with --readout_feature_weight,
+``readout``, each with mean ``direct``, ``symmetric``, ``self_symmetry`` errors x100
+and ``per_pair`` values, plus ``n_pairs``, ``checkpoint``, ``data_root``, ``geodesics``) and cumulative
 error-curve PNGs beside it (``<out stem>.<kind>.png``). Every input (flags, output
 locations, every mesh and ground-truth file, the checkpoint and its fit to its
 config, vertex counts against the basis sizes) is checked before any work, so bad
@@ -50,6 +50,9 @@ flags.DEFINE_integer("zoomout_step", 1, "ZoomOut's basis increment.")
 flags.DEFINE_float("feature_weight", 0.0, "Feature-guided ZoomOut: weight of the network's per-vertex features in "
                    "every point-map step (RefineConfig.feature_weight; 0: the paper's ZoomOut; 0.5 chosen on "
                    "validation, benchmarks/results/refine_ablation.md).")
+flags.DEFINE_float("readout_feature_weight", 0.0, "Also score the feature read-out (stage 'readout'): each raw "
+                   "functional map's nearest-neighbour read-out at the network's k with the per-vertex features "
+                   "beside it at this weight, no refinement (Matcher(readout_feature_weight=...)); 0: off.")
 flags.DEFINE_bool("involutive_self", False, "Keep the self-symmetry maps involutions while refining them "
                   "(dfmjax.refine.RefineConfig.involutive_self).")
 flags.DEFINE_enum("symmetric", "zoomout", ["zoomout", "direct_then_self", "self_then_direct"],
@@ -86,6 +89,7 @@ def check_flags():
     preflight.check_int("--k_refine", FLAGS.k_refine, 0, why="0 turns refinement off")
     preflight.check_int("--zoomout_step", FLAGS.zoomout_step, 1)
     preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
+    preflight.check_float("--readout_feature_weight", FLAGS.readout_feature_weight, 0, why="0 turns it off")
     preflight.check_int("--max_pairs", FLAGS.max_pairs, 0, why="0 evaluates all pairs")
     preflight.check_int("--n_landmarks", FLAGS.n_landmarks, 0, why="0 scores every row")
     preflight.check_int("--workers", FLAGS.workers, 1)
@@ -97,7 +101,8 @@ def check_flags():
     preflight.check_output_dir(FLAGS.out + ".partial", "--out")
     if FLAGS.save_maps:
         preflight.check_output_dir(FLAGS.save_maps, "--save_maps")
-        preflight.check_output_dir(os.path.join(FLAGS.save_maps, "raw"), "--save_maps")
+        for sub in ("raw",) + (("readout",) if FLAGS.readout_feature_weight else ()):
+            preflight.check_output_dir(os.path.join(FLAGS.save_maps, sub), "--save_maps")
 
 
 def main(argv):
@@ -147,7 +152,8 @@ def main(argv):
 
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step,
                       refinement=RefineConfig(feature_weight=FLAGS.feature_weight,
-                                              involutive_self=FLAGS.involutive_self, symmetric=FLAGS.symmetric))
+                                              involutive_self=FLAGS.involutive_self, symmetric=FLAGS.symmetric),
+                      readout_feature_weight=FLAGS.readout_feature_weight)
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
     records = FLAGS.out + ".partial"  # per-pair records: a rerun after an interruption resumes from them
     written = []
@@ -171,7 +177,7 @@ def main(argv):
     res["command"] = " ".join(sys.argv)
     pngs = write_results(res, FLAGS.out, os.path.basename(ds.root), written)
     PairRecords(records, "").remove()
-    for stage in ("raw", "zoomout"):
+    for stage in ("raw", "readout", "zoomout"):
         if stage in res:
             r = res[stage]
             fmt = lambda v: "n/a" if v is None else f"{v:.2f}"

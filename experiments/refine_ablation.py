@@ -25,6 +25,9 @@ differences are paired. The variants are :class:`dfmjax.refine.RefineConfig` s:
   features05_step5_invself / _sym_ds / _sym_sd
                         feature-guided, with the self maps kept involutions / and the symmetric
                         maps composed from the refined direct and self maps (both orders)
+  readout<w>            no ZoomOut iteration: the raw maps' single nearest-neighbour read-out at
+                        the network's k = 30, with the per-vertex features at weight w (0.25, 0.5,
+                        1.0) beside the spectral embedding (RefineConfig(k_end=30, feature_weight=w))
 
 The default ``--variants`` are the first five; the variants share every ZoomOut they
 have in common (``refine_six(memo=...)``), and "seconds" is the time of the ZoomOuts a
@@ -85,6 +88,10 @@ def variants():
                                                 symmetric="direct_then_self"),
         "features05_step5_sym_sd": RefineConfig(step=5, feature_weight=0.5, involutive_self=True,
                                                 symmetric="self_then_direct"),
+        # no iteration: the raw maps' one nearest-neighbour read-out at k = 30, with the features
+        "readout025": RefineConfig(k_end=30, feature_weight=0.25),
+        "readout05": RefineConfig(k_end=30, feature_weight=0.5),
+        "readout10": RefineConfig(k_end=30, feature_weight=1.0),
     }
 
 

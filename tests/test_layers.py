@@ -15,10 +15,11 @@ LAYERS = {
     "base": ["errors", "cache", "parallel", "cli", "codekey"],
     "geometry": ["mesh", "spectral", "geodesic", "orientation", "surface", "remesh", "descriptors"],
     "data": ["datasets", "synthetic", "perturb", "perturb_dataset", "stress_sets", "batching", "metrics", "consensus"],
-    "differentiable": ["features", "fmaps", "losses", "point_loss", "unsupervised", "pointmaps", "zoomout", "refine"],
+    "differentiable": ["features", "fmaps", "losses", "point_loss", "unsupervised", "pointmaps", "pruned_nn", "zoomout",
+                       "refine"],
     "assembly": ["model", "train_config", "train_step", "train", "checkpoint", "distributed", "adapt", "alignment", "inference",
                  "records", "evaluation", "preflight", "viz", "baselines", "comparison", "robustness", "reporting",
-                 "pretrained", "cli_match", "generalisation"],
+                 "reporting_demo", "rerender", "pretrained", "cli_match", "generalisation"],
 }
 ORDER = list(LAYERS)
 LAYER_OF = {m: layer for layer, mods in LAYERS.items() for m in mods}

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dfmjax import reporting as rep
+from dfmjax import rerender
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(REPO, "benchmarks", "results")
@@ -41,7 +42,7 @@ def _num(cell):
 def test_every_committed_table_is_its_records_rendered():
     """`benchmarks/reproduce.py --from_committed` would change nothing: each committed table is
     exactly what its committed per-pair records render to."""
-    texts = rep.render_committed(RESULTS)
+    texts = rerender.render_committed(RESULTS)
     assert {"reproduce_faust.md", "robustness.md", "demo.md"} <= set(texts)
     for name, text in texts.items():
         with open(os.path.join(RESULTS, name)) as f:
@@ -83,6 +84,15 @@ def test_reproduce_table_numbers_are_record_means():
             m = np.mean([p[kind] for p in res_f[stage][key]])
             assert _num(cells_f[col]) == pytest.approx(m, abs=0.006), (name, col, cells_f[col], m)
         assert cells_f["pairs"] == str(len(res_f["raw"]["per_pair"]))
+        # a row with the feature read-out: its line below the table, the means of its records
+        lines = [ln for ln in md.splitlines() if ln.startswith(f"- {name}: direct ")]
+        assert len(lines) == ("readout" in res_f), name
+        if lines:
+            got = [float(v) for v in re.findall(r"(?:direct|symmetric|self-symmetry) ([0-9.]+)", lines[0])]
+            ro = res_f["readout"]
+            want_ro = [np.mean([p["direct"] for p in ro["per_pair"]]), np.mean([p["symmetric"] for p in ro["per_pair"]]),
+                       np.mean([p["self_symmetry"] for p in ro["per_shape"]])]
+            assert got == pytest.approx(want_ro, abs=0.006), (name, got, want_ro)
     summary = _load("reproduce_faust.json")
     items = (summary.get("records") or {}).get("baselines")
     if not items:
@@ -138,7 +148,9 @@ def test_robustness_table_numbers_are_record_means():
 def test_demo_table_numbers_are_record_means():
     demo = _load("demo.json")
     md = open(os.path.join(RESULTS, "demo.md")).read()
-    for label, which, stage in rep.DEMO_ROWS:
+    from dfmjax.reporting_demo import DEMO_ROWS
+
+    for label, which, stage in DEMO_ROWS:
         (row,) = _rows(md, label)
         st = ((demo.get("records") or {}).get(which) or {}).get(stage)
         if st is None:
@@ -173,7 +185,7 @@ def test_readme_tables_marked_as_rendered_are_copies():
     """A README table preceded by ``<!-- rendered from benchmarks/results/X -->`` quotes X's
     lines verbatim, so the README cannot drift from the records."""
     readme = open(os.path.join(REPO, "README.md")).read()
-    texts = rep.render_committed(RESULTS)
+    texts = rerender.render_committed(RESULTS)
     marks = list(re.finditer(r"<!-- rendered from benchmarks/results/(\S+) -->\n((?:\|.*\n)+)", readme))
     assert marks, "the README marks no rendered table"
     for m in marks:
@@ -261,7 +273,7 @@ def test_the_one_command_run_is_its_records_rendered_and_the_main_table_quotes_i
     """The timing run of the whole command (its own ``--out_dir``) re-renders from its own records,
     and the main summary's ``one_command_run`` is that run's total, not a copy that drifted."""
     d = os.path.join(RESULTS, "reproduce_onecommand")
-    texts = rep.render_committed(d)
+    texts = rerender.render_committed(d)
     with open(os.path.join(d, "reproduce_faust.md")) as f:
         assert f.read() == texts["reproduce_faust.md"]
     with open(os.path.join(RESULTS, "reproduce_faust.json")) as f:
@@ -340,9 +352,9 @@ def test_code_key_covers_every_source_file(tmp_path):
 def test_refresh_readme_follows_the_rendered_rows():
     texts = {"t.md": "# T\n\n| a | b |\n|---|---|\n| x | 1.00 |\n| y | 2.00 |\n"}
     readme = ("intro\n<!-- rendered from benchmarks/results/t.md -->\n| a | b |\n|---|---|\n| y | 9.99 |\n\nmore\n")
-    out = rep.refresh_readme(readme, texts)
+    out = rerender.refresh_readme(readme, texts)
     assert "| y | 2.00 |" in out and "9.99" not in out and out.endswith("\nmore\n")
-    assert rep.refresh_readme(out, texts) == out
+    assert rerender.refresh_readme(out, texts) == out
 
 
 def test_unsupervised_ablation_is_the_runs_validation_at_its_step():

@@ -206,6 +206,45 @@ def test_matcher_feature_guided_refinement(family, trained, tmp_path):
     np.testing.assert_array_equal(saved, r.refined["direct_ab"])
 
 
+def test_matcher_feature_readout(family, trained, tmp_path):
+    """Matcher(readout_feature_weight=w): each raw functional map read out once at k with the
+    weighted features beside the spectral embedding, the target's feature halves swapped for
+    the symmetric map (checked against a numpy argmin); the raw maps stay the paper's, and
+    evaluate() scores and saves the read-out as its own stage."""
+    from dfmjax.refine import feature_guides
+    wd, _ = trained
+    a, b = family.split("test")[:2]
+    ma, mb = family.mesh(a), family.mesh(b)
+    plain = Matcher.from_checkpoint(wd, k_refine=0)
+    m = Matcher.from_checkpoint(wd, k_refine=0, readout_feature_weight=0.5)
+    which = ("direct_ab", "symmetric_ab")
+    r0, r = plain.match(ma, mb, which=which), m.match(ma, mb, which=which)
+    assert r0.readout == {}
+    for name in which:
+        np.testing.assert_array_equal(r.raw[name], r0.raw[name])
+    pa, pb = m.prepare(ma), m.prepare(mb)
+    k = m.model.k
+    g = {}
+    for key, p in (("a", pa), ("b", pb)):
+        g[key] = np.asarray(feature_guides(m.vertex_features(p), p.mass, p.mask, 0.5, k))[: p.n]
+    for name, field in (("direct_ab", "direct_nm"), ("symmetric_ab", "symmetric_nm")):
+        C = np.asarray(getattr(r.fmaps, field))  # b -> a
+        g_a = g["a"] if name == "direct_ab" else np.roll(g["a"], g["a"].shape[1] // 2, axis=1)
+        emb_b = np.concatenate([pb.evecs[: pb.n, :k] @ C.T, g["b"]], 1)
+        emb_a = np.concatenate([pa.evecs[: pa.n, :k], g_a], 1)
+        d = ((emb_a[:, None, :] - emb_b[None, :, :]) ** 2).sum(-1)
+        want = d.argmin(1)
+        assert np.mean(r.readout[name] == want) > 0.99, name
+        assert np.mean(r.readout[name] != r.raw[name]) > 0.05, name  # the features moved the map
+    res = evaluate(m, family, [(a, b)], geodesics="dijkstra", refine=False, save_maps=str(tmp_path),
+                   progress=False, self_shapes=[])
+    assert set(res) >= {"raw", "readout"} and "zoomout" not in res
+    saved = np.loadtxt(tmp_path / "readout" / f"{a}__{b}.direct.txt", dtype=np.int64)
+    np.testing.assert_array_equal(saved, r.readout["direct_ab"])
+    with pytest.raises(ValueError, match="readout_feature_weight"):
+        Matcher(m.model, m.params, readout_feature_weight=float("nan"))
+
+
 def test_matcher_any_vertex_count(family, trained):
     wd, _ = trained
     cfg, params, step = load_params(wd)
