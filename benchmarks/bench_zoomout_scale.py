@@ -70,11 +70,12 @@ def _child(who: str, npz: str, out: str, k_end: int, step: int, chunk: int) -> N
     if who in ("ours", "ours_brute"):
         import jax.numpy as jnp
 
-        from dfmjax.zoomout import _resolve_nn, _zoomout_jit  # the jitted body of zoomout(), for an AOT split
+        from dfmjax.pruned_nn import resolve_nn
+        from dfmjax.zoomout import _zoomout_jit  # the jitted body of zoomout(), for an AOT split
 
         args = (jnp.asarray(C0, jnp.float32), jnp.asarray(ea, jnp.float32), jnp.asarray(eb, jnp.float32),
                 jnp.asarray(mb, jnp.float32), None, None)
-        rec["nn"] = "brute" if who == "ours_brute" else _resolve_nn("auto", len(ea), len(eb))
+        rec["nn"] = "brute" if who == "ours_brute" else resolve_nn("auto", len(ea), len(eb))
         kw = dict(k_end=k_end, step=step, chunk=chunk, width_quantum=16, nn=rec["nn"])
         t0 = time.perf_counter()
         compiled = _zoomout_jit.lower(*args, **kw).compile()

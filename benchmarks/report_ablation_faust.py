@@ -61,7 +61,9 @@ COMMON_STEP = 500
 # refine_ablation.py outputs for faust_wks_10k's checkpoints, compared with faust_wks on this variant
 SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_final", "refine_large", "refine_dnfull",
                     "refine_kpconv", "refine_point_w0.3", "refine_point", "refine_point_w3.0",
-                    "refine_point10k_step4000", "refine_10k_tta200")
+                    "refine_point10k_step4000", "refine_point10k_step6000", "refine_point10k_step7000",
+                    "refine_point10k_step8000", "refine_point10k_step9000", "refine_point10k_step10000",
+                    "refine_10k_tta200")
 SCHEDULE_VARIANT = "features05_step5"
 
 

@@ -24,8 +24,9 @@ import jax.numpy as jnp
 from jax import lax
 
 from dfmjax.fmaps import projection_matrix
+from dfmjax.pruned_nn import first_min_index, nn_pruned_core, resolve_nn, spatial_tiles
 
-__all__ = ["DEFAULT_CHUNK", "nn_query", "p2p_from_fmap", "fmap_from_p2p", "nn_core"]
+__all__ = ["DEFAULT_CHUNK", "nn_query", "nn_search", "p2p_from_fmap", "fmap_from_p2p", "nn_core"]
 
 #: Queries per chunk: a chunk holds an ``(n, chunk)`` float32 distance block
 #: (128 x 5,000 x 4 B = 2.6 MB, 128 x 50,000 x 4 B = 26 MB).
@@ -34,13 +35,6 @@ DEFAULT_CHUNK = 128
 
 #: Rows of ``x`` per block of the two-level argmin (see :func:`_first_argmin_cols`).
 _BLOCK = 32
-
-
-def _first_min_index(v: jax.Array, axis: int) -> jax.Array:
-    """Index of the first minimum along ``axis`` (small arrays only), int32."""
-    m = jnp.min(v, axis=axis, keepdims=True)
-    iota = lax.broadcasted_iota(jnp.int32, v.shape, axis)
-    return jnp.min(jnp.where(v <= m, iota, jnp.int32(v.shape[axis])), axis=axis)
 
 
 def _first_argmin_cols(d: jax.Array, block: int = _BLOCK) -> jax.Array:
@@ -57,9 +51,9 @@ def _first_argmin_cols(d: jax.Array, block: int = _BLOCK) -> jax.Array:
     n, c = d.shape
     nb = n // block
     block_min = lax.reduce_window(d, jnp.inf, lax.min, (block, 1), (block, 1), "VALID")  # (nb, c)
-    best_block = _first_min_index(block_min, 0)  # (c,)
+    best_block = first_min_index(block_min, 0)  # (c,)
     inside = jnp.take_along_axis(d.reshape(nb, block, c), best_block[None, None, :], axis=0)[0]  # (block, c)
-    return best_block * block + _first_min_index(inside, 0)
+    return best_block * block + first_min_index(inside, 0)
 
 
 def nn_core(x: jax.Array, y: jax.Array, x_mask: Optional[jax.Array] = None, chunk: int = DEFAULT_CHUNK) -> jax.Array:
@@ -120,7 +114,21 @@ def nn_query(x: jax.Array, y: jax.Array, x_mask: Optional[jax.Array] = None, chu
     return nn_core(x, y, x_mask, chunk)
 
 
-@functools.partial(jax.jit, static_argnames=("chunk",))
+def nn_search(nn: str, coords_x, coords_y, x_mask=None, y_mask=None, chunk: int = DEFAULT_CHUNK):
+    """``search(x, y) -> (m,) int32``, the nearest neighbour in ``x (n, d)`` of every row of
+    ``y (m, d)`` (traceable), by brute force (:func:`nn_core`) or by branch and bound over
+    tiles cut once on ``coords_x (n, d')`` / ``coords_y (m, d')``
+    (:mod:`dfmjax.pruned_nn`; rows of ``y`` with ``y_mask`` 0 then get 0). ``nn``: ``"brute"``,
+    ``"pruned"`` or ``"auto"`` (:func:`dfmjax.pruned_nn.resolve_nn`). For several searches
+    over the same points (ZoomOut's iterations), so that the tiles are cut once."""
+    if resolve_nn(nn, coords_x.shape[0], coords_y.shape[0]) == "brute":
+        return lambda x, y: nn_core(x, y, x_mask, chunk)
+    tiles_x = spatial_tiles(coords_x, x_mask)
+    chunks_y = spatial_tiles(coords_y, y_mask, chunk)
+    return lambda x, y: nn_pruned_core(x, y, tiles_x, chunks_y)
+
+
+@functools.partial(jax.jit, static_argnames=("chunk", "nn"))
 def p2p_from_fmap(
     C_ab: jax.Array,
     evecs_a: jax.Array,
@@ -129,6 +137,7 @@ def p2p_from_fmap(
     chunk: int = DEFAULT_CHUNK,
     guide_a: Optional[jax.Array] = None,
     guide_b: Optional[jax.Array] = None,
+    nn: str = "auto",
 ) -> jax.Array:
     """Point map b -> a from a functional map a -> b (docs/method.md §2).
 
@@ -146,6 +155,9 @@ def p2p_from_fmap(
       guide_a, guide_b: optional ``(n_a, d)`` / ``(n_b, d)`` per-vertex features, already
         weighted, compared beside the spectral embedding (feature-guided ZoomOut's read-out,
         :func:`dfmjax.zoomout.zoomout`).
+      nn: the search (:func:`nn_search`; ``"auto"``: branch and bound from
+        :data:`dfmjax.pruned_nn.PRUNED_MIN_VERTICES` vertices on, tiles cut on the first 20
+        eigenvectors).
 
     Returns:
       ``p2p_ba (n_b,) int32``, indices into a's vertices.
@@ -159,7 +171,7 @@ def p2p_from_fmap(
     if guide_a is not None:
         emb_a = jnp.concatenate([emb_a, jnp.asarray(guide_a, jnp.float32)], axis=1)
         emb_b = jnp.concatenate([emb_b, jnp.asarray(guide_b, jnp.float32)], axis=1)
-    return nn_core(emb_a, emb_b, mask_a, chunk)
+    return nn_search(nn, evecs_a[:, :20], evecs_b[:, :20], mask_a, None, chunk)(emb_a, emb_b)
 
 
 @jax.jit

@@ -33,14 +33,37 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from dfmjax.pointmaps import _first_min_index
-
-__all__ = ["spatial_tiles", "nn_pruned_core", "nn_pruned", "DEFAULT_TILE", "DEFAULT_GROUP"]
+__all__ = ["spatial_tiles", "nn_pruned_core", "nn_pruned", "resolve_nn", "first_min_index", "DEFAULT_TILE",
+           "DEFAULT_GROUP", "PRUNED_MIN_VERTICES"]
 
 #: Reference points per tile (a ``(tile, chunk)`` distance block per opened tile).
 DEFAULT_TILE = 256
 #: Coordinates per group of the lower bound.
 DEFAULT_GROUP = 10
+#: ``nn="auto"`` (:func:`resolve_nn`) searches by branch and bound when both point sets have at
+#: least this many points, by brute force below. The cross-over, about 8.5k vertices, comes
+#: from one uncommitted measurement of ZoomOut 30 -> 100 step 10 on random vertex subsets of a
+#: subdivided FAUST_r pair, on a loaded machine (pruned/brute time 1.4 at 7k, 0.75 at 10k,
+#: 0.6 at 15k); ``benchmarks/results/zoomout_scale.json`` times both searches at 5k and from 20k up.
+PRUNED_MIN_VERTICES = 10000
+
+
+def resolve_nn(nn: str, n_x: int, n_y: int) -> str:
+    """``"brute"`` or ``"pruned"`` for a search of ``n_y`` queries among ``n_x`` points:
+    ``nn`` itself, or for ``"auto"`` the faster one by :data:`PRUNED_MIN_VERTICES`."""
+    if nn not in ("auto", "brute", "pruned"):
+        raise ValueError(f"nn must be 'auto', 'brute' or 'pruned', got {nn!r}")
+    if nn == "auto":
+        return "pruned" if min(n_x, n_y) >= PRUNED_MIN_VERTICES else "brute"
+    return nn
+
+
+def first_min_index(v: jax.Array, axis: int) -> jax.Array:
+    """Index of the first minimum along ``axis`` (small arrays only), int32: a min-reduction
+    and a masked one (XLA:CPU's variadic argmin is several times slower)."""
+    m = jnp.min(v, axis=axis, keepdims=True)
+    iota = lax.broadcasted_iota(jnp.int32, v.shape, axis)
+    return jnp.min(jnp.where(v <= m, iota, jnp.int32(v.shape[axis])), axis=axis)
 
 
 def spatial_tiles(coords: jax.Array, mask: Optional[jax.Array] = None, tile: int = DEFAULT_TILE) -> jax.Array:
@@ -154,7 +177,7 @@ def nn_pruned_core(x: jax.Array, y: jax.Array, tiles_x: jax.Array, chunks_y: jax
 
             def open_tile(_):
                 dist = Xa[r] @ Ya.T + yy[None]  # (B, c)
-                j = _first_min_index(dist, 0)  # (XLA:CPU's variadic argmin is several times slower)
+                j = first_min_index(dist, 0)
                 d_min = jnp.take_along_axis(dist, j[None], 0)[0]
                 cand = tiles_x[r, j]
                 better = (d_min < best) | ((d_min == best) & (cand < arg))

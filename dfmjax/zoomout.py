@@ -33,15 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core
-from dfmjax.pruned_nn import nn_pruned_core, spatial_tiles
-
-#: ``nn="auto"`` searches by branch and bound (:mod:`dfmjax.pruned_nn`) when both shapes have
-#: at least this many vertices, by brute force below. The cross-over, about 8.5k vertices, comes
-#: from one uncommitted measurement on random vertex subsets of a subdivided FAUST_r pair, on a
-#: loaded machine (pruned/brute time 1.4 at 7k, 0.75 at 10k, 0.6 at 15k);
-#: ``benchmarks/results/zoomout_scale.json`` times both searches at 5k and from 20k up.
-PRUNED_MIN_VERTICES = 10000
+from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core, nn_search
+from dfmjax.pruned_nn import resolve_nn
 
 __all__ = [
     "zoomout_schedule",
@@ -98,24 +91,6 @@ def _widen(C, w: int, w_prev: int):
     return C[:w, :w] if w <= w_prev else jnp.pad(C, ((0, w - w_prev), (0, w - w_prev)))
 
 
-def _nn_search(nn: str, phi_a, phi_b, mask_a, mask_b, chunk: int):
-    """``search(emb_a, emb_b) -> p2p (n_b,)`` for ZoomOut's point-map steps: brute force, or
-    branch and bound over tiles cut once on the first 20 eigenvectors of each shape."""
-    if nn == "brute":
-        return lambda emb_a, emb_b: nn_core(emb_a, emb_b, mask_a, chunk)
-    tiles_a = spatial_tiles(phi_a[:, :20], mask_a)
-    chunks_b = spatial_tiles(phi_b[:, :20], mask_b, chunk)
-    return lambda emb_a, emb_b: nn_pruned_core(emb_a, emb_b, tiles_a, chunks_b)
-
-
-def _resolve_nn(nn: str, n_a: int, n_b: int) -> str:
-    if nn not in ("auto", "brute", "pruned"):
-        raise ValueError(f"nn must be 'auto', 'brute' or 'pruned', got {nn!r}")
-    if nn == "auto":
-        return "pruned" if min(n_a, n_b) >= PRUNED_MIN_VERTICES else "brute"
-    return nn
-
-
 @functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum", "involutive", "nn"))
 def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, guide_a=None, guide_b=None, *, k_end, step, chunk,
                  width_quantum, involutive=False, nn="brute"):
@@ -152,7 +127,7 @@ def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, guide_a=None, gui
         r = jnp.where(active, r_b[:w, :w], jnp.eye(w, dtype=f32))
         return jax.scipy.linalg.solve_triangular(r, g, lower=False)
 
-    search = _nn_search(nn, phi_a, phi_b, mask_a, mask_b, chunk)
+    search = nn_search(nn, phi_a[:, :20], phi_b[:, :20], mask_a, mask_b, chunk)  # tiles cut once
 
     def point_map(C, pa, pb, kb_t, w):
         cols = lax.broadcasted_iota(jnp.int32, (1, w), 1) < kb_t
@@ -241,7 +216,7 @@ def zoomout(
         (:func:`dfmjax.pointmaps.nn_core`), ``"pruned"`` (branch and bound over spatial tiles,
         :mod:`dfmjax.pruned_nn`: the same neighbours up to float32 rounding of near-ties,
         several times faster at 100k vertices) or ``"auto"`` (pruned when both point sets the
-        iterations run on have :data:`PRUNED_MIN_VERTICES` or more).
+        iterations run on have :data:`dfmjax.pruned_nn.PRUNED_MIN_VERTICES` or more).
 
     Returns:
       ``(C_ab (k_end, k_end) float32, p2p_ba (n_b,) int32)``: the refined map
@@ -272,7 +247,7 @@ def zoomout(
         g = (None, None) if guide_a is None else (guide_a[sa], guide_b[sb])
         C_end, _ = _zoomout_jit(C_ab, ev_a[sa], ev_b[sb], None, None, None, *g, k_end=int(k_end), step=int(step),
                                 chunk=int(chunk), width_quantum=wq, involutive=bool(involutive),
-                                nn=_resolve_nn(nn, sa.shape[0], sb.shape[0]))
+                                nn=resolve_nn(nn, sa.shape[0], sb.shape[0]))
         from dfmjax.pointmaps import p2p_from_fmap
 
         mask = None if mask_a is None else jnp.asarray(mask_a, jnp.float32)
@@ -292,7 +267,7 @@ def zoomout(
         chunk=int(chunk),
         width_quantum=wq,
         involutive=bool(involutive),
-        nn=_resolve_nn(nn, evecs_a.shape[0], evecs_b.shape[0]),
+        nn=resolve_nn(nn, evecs_a.shape[0], evecs_b.shape[0]),
     )
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from dfmjax import zoomout as zo
 from dfmjax.mesh import Mesh
+from dfmjax.pointmaps import p2p_from_fmap
 from dfmjax.pruned_nn import nn_pruned, spatial_tiles
 from dfmjax.spectral import laplacian_basis
 
@@ -54,7 +55,7 @@ def test_pruned_search_finds_the_exact_nearest_neighbours(tile, chunk):
     assert np.mean(got == d.argmin(1)) > 0.99
 
 
-def test_zoomout_with_the_pruned_search_gives_brute_forces_maps():
+def test_zoomout_and_the_read_out_with_the_pruned_search_give_brute_forces_maps():
     import trimesh
 
     s = trimesh.creation.icosphere(subdivisions=4)  # 2,562 vertices: 16 tiles of <= 256
@@ -68,5 +69,8 @@ def test_zoomout_with_the_pruned_search_gives_brute_forces_maps():
     p_brute, p_pruned = (np.asarray(out[nn][1]) for nn in ("brute", "pruned"))
     assert np.mean(p_brute == p_pruned) > 0.99
     np.testing.assert_allclose(np.asarray(out["pruned"][0]), np.asarray(out["brute"][0]), atol=0.02)
+    C = np.asarray(out["brute"][0])  # one read-out, as p2p_from_fmap gives the raw maps
+    p2p = {nn: np.asarray(p2p_from_fmap(C, ev, ev[perm], nn=nn)) for nn in ("brute", "pruned")}
+    assert np.mean(p2p["brute"] == p2p["pruned"]) > 0.99
     with pytest.raises(ValueError, match="nn must be"):
         zo.zoomout(C0, ev, ev[perm], k_end=40, nn="kdtree")
