@@ -27,6 +27,10 @@ run, warm).
 
     python benchmarks/nn_pruning_bounds.py --factor 5     # 125k vertices, ~5 min
 
+What came of it: neither bound here is tight enough, but the ball bound taken per group of
+10 coordinates and summed is; that is the search ZoomOut uses from 15k vertices on
+(:mod:`dfmjax.pruned_nn`; timings against brute force in ``zoomout_scale.json``).
+
 Writes ``benchmarks/results/nn_pruning_bounds.json``.
 """
 

@@ -188,10 +188,21 @@ def plot_curves(curves, out_dir, name, n_pairs):
 def from_committed(out_dir):
     """Re-render every committed table in ``out_dir`` from its committed per-pair records."""
     from dfmjax.cache import atomic_write_text
-    from dfmjax.rerender import render_committed
+    from dfmjax.rerender import refresh_readme, render_committed
 
-    from dfmjax.rerender import refresh_readme
+    summary_path = os.path.join(out_dir, "reproduce_faust.json")
+    if os.path.isfile(summary_path):  # the further learned rows, machine-readable beside the run's own
+        import json
 
+        from dfmjax.rerender import extra_learned_rows
+
+        with open(summary_path) as f:
+            summary = json.load(f)
+        rows = dict(summary.get("rows") or {}, **extra_learned_rows(out_dir))
+        if rows != summary.get("rows"):
+            summary["rows"] = rows
+            atomic_write_text(summary_path, json.dumps(summary, indent=1))
+            log(f"wrote the further learned rows into {summary_path}")
     texts = render_committed(out_dir)
     for name, text in texts.items():
         atomic_write_text(os.path.join(out_dir, name), text)

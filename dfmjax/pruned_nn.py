@@ -41,11 +41,12 @@ DEFAULT_TILE = 256
 #: Coordinates per group of the lower bound.
 DEFAULT_GROUP = 10
 #: ``nn="auto"`` (:func:`resolve_nn`) searches by branch and bound when both point sets have at
-#: least this many points, by brute force below. The cross-over, about 8.5k vertices, comes
-#: from one uncommitted measurement of ZoomOut 30 -> 100 step 10 on random vertex subsets of a
-#: subdivided FAUST_r pair, on a loaded machine (pruned/brute time 1.4 at 7k, 0.75 at 10k,
-#: 0.6 at 15k); ``benchmarks/results/zoomout_scale.json`` times both searches at 5k and from 20k up.
-PRUNED_MIN_VERTICES = 10000
+#: least this many points, by brute force below. The pruned search runs its small tile products on
+#: one core, brute force its large ones on all: on this 2-core machine, quiet, ZoomOut 30 -> 100
+#: step 10 took pruned/brute 1.54x the time at 10k vertices and 0.94x at 15k (one uncommitted
+#: measurement on random vertex subsets of a subdivided FAUST_r pair), 0.88x at 20k, 0.29x at 45k
+#: and 0.15x at 125k (``benchmarks/results/zoomout_scale.json``).
+PRUNED_MIN_VERTICES = 15000
 
 
 def resolve_nn(nn: str, n_x: int, n_y: int) -> str:

@@ -424,4 +424,7 @@ EXTRA_LEARNED = (
      "faust_wks_full_fg05s5_test380.json"),
     ("Ours, WKS input, the point loss at weight 3 (faust_wks_point_w3.0, trained on 000-069; weight chosen on "
      "validation), feature-guided ZoomOut (w = 0.5, step 5)", "faust_wks_point3_fg05s5_test380.json"),
+    ("Ours, WKS input, the point loss at weight 3 on the paper's 10,000 steps (faust_wks_point_10k, trained on "
+     "000-069; final step chosen on validation), feature-guided ZoomOut (w = 0.5, step 5)",
+     "faust_wks_point10k_fg05s5_test380.json"),
 )

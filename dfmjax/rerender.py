@@ -16,12 +16,23 @@ from dfmjax.reporting import EXTRA_LEARNED, LEARNED_RECORD_FILES, reproduce_mark
 from dfmjax.reporting_demo import demo_markdown
 from dfmjax.robustness import robustness_aggregate, robustness_markdown
 
-__all__ = ["render_committed", "refresh_readme"]
+__all__ = ["render_committed", "extra_learned_rows", "refresh_readme"]
 
 
 def _load(path: str):
     with open(path) as f:
         return json.load(f)
+
+
+def extra_learned_rows(results_dir: str) -> Dict[str, Dict]:
+    """The further learned rows of the reproduce table (:data:`dfmjax.reporting.EXTRA_LEARNED`,
+    those whose record file is in ``results_dir``) as ``reproduce_faust.json`` keeps them:
+    ``{name: {column: mean, ..., "source": "measured", "n_pairs", "records": file}}``, the
+    feature read-out's columns included where the records have them."""
+    extra = [(name, f, _load(os.path.join(results_dir, f))) for name, f in EXTRA_LEARNED
+             if os.path.isfile(os.path.join(results_dir, f))]
+    rows = reproduce_table([], None, [], [], extra_learned=extra)["rows"]
+    return {name: dict(rows[name], records=f) for name, f, _ in extra}
 
 
 def render_committed(results_dir: str) -> Dict[str, str]:

@@ -64,6 +64,12 @@ def test_matcher_pretrained(two_shapes):
         n_src = b.n_vertices if k in ("direct_ba", "symmetric_ba", "self_b") else a.n_vertices
         n_tgt = a.n_vertices if k in ("direct_ba", "symmetric_ba", "self_a") else b.n_vertices
         assert r.raw[k].shape == (n_src,) and 0 <= r.raw[k].min() and r.raw[k].max() < n_tgt
+    # the point-loss model, with the feature read-out its registry entry recommends
+    mp = Matcher.pretrained("faust_wks_point", k_refine=0, readout_feature_weight=0.5)
+    rp = mp.match(a, b, which=("direct_ab",), refine=False)
+    p = rp.readout["direct_ab"]
+    assert p.shape == (a.n_vertices,) and 0 <= p.min() and p.max() < b.n_vertices
+    assert not np.array_equal(p, rp.raw["direct_ab"])
     with pytest.raises(DfmError, match="unknown pretrained model"):
         Matcher.pretrained("kangaroo")
 

@@ -84,6 +84,11 @@ def test_reproduce_table_numbers_are_record_means():
             m = np.mean([p[kind] for p in res_f[stage][key]])
             assert _num(cells_f[col]) == pytest.approx(m, abs=0.006), (name, col, cells_f[col], m)
         assert cells_f["pairs"] == str(len(res_f["raw"]["per_pair"]))
+        # machine-readable: the row in reproduce_faust.json's rows, the same means
+        jrow = _load("reproduce_faust.json")["rows"][name]
+        assert jrow["source"] == "measured" and jrow["records"] == f
+        assert jrow["n_pairs"] == len(res_f["raw"]["per_pair"])
+        assert jrow["direct_zoomout"] == pytest.approx(np.mean([p["direct"] for p in res_f["zoomout"]["per_pair"]]))
         # a row with the feature read-out: its line below the table, the means of its records
         lines = [ln for ln in md.splitlines() if ln.startswith(f"- {name}: direct ")]
         assert len(lines) == ("readout" in res_f), name

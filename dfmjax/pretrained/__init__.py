@@ -38,6 +38,16 @@ MODELS: Dict[str, Dict[str, str]] = {
                    "(k = 30); any rotation, position, scale, face winding and vertex count; meant for "
                    "near-isometric humans (a closed, manifold, single-component mesh works best)"),
     },
+    "faust_wks_point": {
+        "folder": "faust_wks_point",
+        "trained_on": ("FAUST_r training shapes tr_reg_000-069 (070-079 held out for model selection), 10,000 "
+                       "steps with the point loss at weight 3 (step 10,000 of benchmarks/runs/faust_wks_point_10k, "
+                       "experiments/configs/faust_wks_point_10k.py)"),
+        "inputs": ("as faust_wks (WKS input, DiffusionNet CPU preset, k = 30); its features are trained for "
+                   "feature-guided refinement: use RefineConfig(step=5, feature_weight=0.5) and, for maps "
+                   "without refinement, readout_feature_weight=0.5; its robustness to the stress sets was not "
+                   "measured"),
+    },
 }
 
 # alias -> registered name
