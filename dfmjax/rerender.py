@@ -24,13 +24,19 @@ def _load(path: str):
         return json.load(f)
 
 
+def _extra_learned(results_dir: str):
+    """``[(row name, record file, its records)]`` of :data:`dfmjax.reporting.EXTRA_LEARNED`
+    whose record file is in ``results_dir``."""
+    return [(name, f, _load(os.path.join(results_dir, f))) for name, f in EXTRA_LEARNED
+            if os.path.isfile(os.path.join(results_dir, f))]
+
+
 def extra_learned_rows(results_dir: str) -> Dict[str, Dict]:
     """The further learned rows of the reproduce table (:data:`dfmjax.reporting.EXTRA_LEARNED`,
     those whose record file is in ``results_dir``) as ``reproduce_faust.json`` keeps them:
     ``{name: {column: mean, ..., "source": "measured", "n_pairs", "records": file}}``, the
     feature read-out's columns included where the records have them."""
-    extra = [(name, f, _load(os.path.join(results_dir, f))) for name, f in EXTRA_LEARNED
-             if os.path.isfile(os.path.join(results_dir, f))]
+    extra = _extra_learned(results_dir)
     rows = reproduce_table([], None, [], [], extra_learned=extra)["rows"]
     return {name: dict(rows[name], records=f) for name, f, _ in extra}
 
@@ -61,8 +67,7 @@ def render_committed(results_dir: str) -> Dict[str, str]:
         p_pairs = pairs.get("pyfm_subset", [])
         subsets = {k: (b_pairs if k == "on_baseline_subset" else p_pairs)
                    for k in ("on_baseline_subset", "on_pyfm_subset") if summary.get(k)}
-        extra = [(name, f, _load(os.path.join(results_dir, f))) for name, f in EXTRA_LEARNED
-                 if os.path.isfile(os.path.join(results_dir, f))]
+        extra = _extra_learned(results_dir)
         table = reproduce_table(learned, rec.get("baselines"), b_pairs, p_pairs, subsets, extra_learned=extra)
         names = {f: f"`{f}`" + (" (raw maps only)" if "zoomout" not in dict(learned)[f] else "") for f in files}
         names.update({f: f"`{f}`" for _, f, _ in extra})

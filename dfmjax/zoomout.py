@@ -34,7 +34,6 @@ import numpy as np
 from jax import lax
 
 from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core, nn_search
-from dfmjax.pruned_nn import resolve_nn
 
 __all__ = [
     "zoomout_schedule",
@@ -93,7 +92,7 @@ def _widen(C, w: int, w_prev: int):
 
 @functools.partial(jax.jit, static_argnames=("k_end", "step", "chunk", "width_quantum", "involutive", "nn"))
 def _zoomout_jit(C0, evecs_a, evecs_b, mass_b, mask_a, mask_b, guide_a=None, guide_b=None, *, k_end, step, chunk,
-                 width_quantum, involutive=False, nn="brute"):
+                 width_quantum, involutive=False, nn="auto"):
     k_b0, k_a0 = C0.shape
     ka, kb = zoomout_schedule(k_a0, k_b0, k_end, step)
     segs = _segments(ka, kb, k_end, width_quantum)
@@ -246,13 +245,12 @@ def zoomout(
         ev_a, ev_b = jnp.asarray(evecs_a, jnp.float32), jnp.asarray(evecs_b, jnp.float32)
         g = (None, None) if guide_a is None else (guide_a[sa], guide_b[sb])
         C_end, _ = _zoomout_jit(C_ab, ev_a[sa], ev_b[sb], None, None, None, *g, k_end=int(k_end), step=int(step),
-                                chunk=int(chunk), width_quantum=wq, involutive=bool(involutive),
-                                nn=resolve_nn(nn, sa.shape[0], sb.shape[0]))
+                                chunk=int(chunk), width_quantum=wq, involutive=bool(involutive), nn=nn)
         from dfmjax.pointmaps import p2p_from_fmap
 
         mask = None if mask_a is None else jnp.asarray(mask_a, jnp.float32)
         return C_end, p2p_from_fmap(C_end, ev_a[:, :k_end], ev_b[:, :k_end], mask, chunk=int(chunk),
-                                    guide_a=guide_a, guide_b=guide_b)
+                                    guide_a=guide_a, guide_b=guide_b, nn=nn)
     return _zoomout_jit(
         C_ab,
         jnp.asarray(evecs_a, jnp.float32),
@@ -267,7 +265,7 @@ def zoomout(
         chunk=int(chunk),
         width_quantum=wq,
         involutive=bool(involutive),
-        nn=resolve_nn(nn, evecs_a.shape[0], evecs_b.shape[0]),
+        nn=nn,
     )
 
 
