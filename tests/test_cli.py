@@ -164,6 +164,9 @@ def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     assert point.point_weight == 1.0 and dataclasses.replace(point, point_weight=0.0) == base
     point10k = loaded["faust_wks_point_10k.py"]
     assert dataclasses.replace(point10k, steps=base.steps, point_weight=0.0) == base and point10k.point_weight == 3.0
+    point_all = loaded["faust_wks_point_10k_all.py"]
+    assert (point_all.split, point_all.val_split, point_all.n_val_pairs) == ("train", "", 0)
+    assert dataclasses.replace(point_all, split="fit", val_split="val", n_val_pairs=base.n_val_pairs) == point10k
 
 
 def test_evaluate_symmetric_flag_lists_exactly_the_refiners_modes():
