@@ -15,9 +15,10 @@ Reads, without running anything:
   (``refine_large.json``, ``refine_dnfull.json``, ``refine_kpconv.json``, ``refine_point*.json``),
   and faust_wks_10k adapted on the validation shapes without labels (``refine_10k_tta200.json``):
   the training levers after refinement;
-* ``benchmarks/results/consensus_val.json`` (``experiments/consensus_ablation.py``): every
-  ordered pair of the validation split refined, then each map re-chosen from its routes
-  through the split's other shapes (a collection-level lever).
+* ``benchmarks/results/consensus_val.json`` and ``consensus_point10k_val.json``
+  (``experiments/consensus_ablation.py``; faust_wks and faust_wks_point_10k): every ordered
+  pair of the validation split refined, then each map re-chosen from its routes through
+  the split's other shapes (a collection-level lever).
 The test split is not read.
 """
 
@@ -65,6 +66,16 @@ SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_fi
                     "refine_point10k_step8000", "refine_point10k_step9000", "refine_point10k_step10000",
                     "refine_10k_tta200")
 SCHEDULE_VARIANT = "features05_step5"
+
+
+# Consensus runs (experiments/consensus_ablation.py) rendered, in this order, where committed.
+CONSENSUS_FILES = ("consensus_val.json", "consensus_point10k_val.json")
+
+
+def _maps_checkpoint(maps_command: str) -> str:
+    """The ``--checkpoint`` of the evaluate.py command that made a consensus run's maps."""
+    parts = maps_command.split()
+    return parts[parts.index("--checkpoint") + 1] if "--checkpoint" in parts[:-1] else "?"
 
 
 def _run(run):
@@ -152,14 +163,17 @@ def main():
         lines += ["", "Records: `<name>.json.records/` beside each of " +
                   ", ".join(f"`{n}.json`" for n, _ in sched) + " (made by `experiments/refine_ablation.py`, "
                   "commands in the JSON)."]
-    q = os.path.join(RES, "consensus_val.json")
-    if os.path.isfile(q):
+    for fname in CONSENSUS_FILES:
+        q = os.path.join(RES, fname)
+        if not os.path.isfile(q):
+            continue
         cs = json.load(open(q))
         base = cs["rows"][cs["rounds"][0]]
-        doc["consensus"] = {"source": "consensus_val.json", "rows": cs["rows"], "command": cs["command"],
-                            "maps_command": cs.get("maps_command")}
-        lines += ["", f"## Collection consensus ({base['n_pairs']} ordered pairs and {base['n_shapes']} shapes of the "
-                      f"{cs['split']} split, {cs['n_landmarks']} landmark rows)", "",
+        ckpt = _maps_checkpoint(cs.get("maps_command") or "")
+        doc.setdefault("consensus", []).append({"source": fname, "checkpoint": ckpt, "rows": cs["rows"],
+                                                "command": cs["command"], "maps_command": cs.get("maps_command")})
+        lines += ["", f"## Collection consensus, `{ckpt}` ({base['n_pairs']} ordered pairs and {base['n_shapes']} "
+                      f"shapes of the {cs['split']} split, {cs['n_landmarks']} landmark rows)", "",
                   "Each refined map re-chosen per vertex as the medoid of its routes through the split's other "
                   "shapes (`dfmjax.consensus`): transductive, it reads every other map of the collection.", "",
                   "| maps | direct | symmetric | self-symmetry | vs the maps |", "|---|---|---|---|---|"]
@@ -167,7 +181,7 @@ def main():
             vs = "–" if name == cs["rounds"][0] else rel(r, base)
             lines.append(row(name, r, vs))
         lines += ["", f"Maps from `{cs.get('maps_command')}`; consensus and scores from `{cs['command']}` "
-                      "(per-pair records in `consensus_val.json`)."]
+                      f"(per-pair records in `{fname}`)."]
     lines += ["", "Not measured: " + "; ".join(f"{k} ({v})" for k, v in doc["not_measured"].items())]
     write_report(RES, "ablation_faust", doc, lines)
 
