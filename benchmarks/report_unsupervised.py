@@ -40,8 +40,16 @@ UNSUP_ROWS = {
 
 
 # the same for TOSCA (the 4 clean training horses of runs/horses_clean; horse15 pairs)
-HORSE_ROWS = {"unsup_mirror": ("tosca_animals_unsupervised", "tosca_horses_unsup_mirror",
+HORSE_ROWS = {"unsup_mirror": ("tosca_horses_unsupervised", "tosca_horses_unsup_mirror",
                                "tosca_horses_unsup_mirror.py")}
+
+# TOSCA_animals, five species (runs/tosca_animals_split, experiments/configs/tosca_animals_unsup_mirror.py):
+# (row, run, config, data root, records); the supervised runs on the same split and pairs, the first
+# (same network, the loss alone differs) in the table's last column
+TOSCA_ROW = ("tosca_animals_unsupervised", "tosca_animals_unsup_mirror", "tosca_animals_unsup_mirror.py",
+             "runs/tosca_animals_split", "tosca_animals_unsup_test26.json")
+TOSCA_SUPERVISED = (("supervised, mirror branch", "tosca_animals_wks_mirror_test26.json"),
+                    ("supervised, independent branches", "tosca_animals_wks_test26.json"))
 
 
 def _rec(row, s):
@@ -79,6 +87,26 @@ def _full_row(path):
             "direct_zoomout": pp("zoomout", "direct"), "symmetric_zoomout": pp("zoomout", "symmetric"),
             "self_symmetry_zoomout": float(np.mean([r["self_symmetry"] for r in res["zoomout"]["per_shape"]])),
             "wall_time_s": res.get("wall_time_s")}
+
+
+def _per_species(path):
+    """``{species: {n_pairs, direct_raw, direct_zoomout, symmetric_zoomout, self_symmetry_zoomout}}``
+    of an evaluate.py result on a multi-species collection (species: the name without its digits)."""
+    import re
+
+    import numpy as np
+
+    res = json.load(open(path))
+    sp = lambda n: re.sub(r"\d+$", "", n)  # noqa: E731
+    out = {}
+    for s in sorted({sp(r["source"]) for r in res["raw"]["per_pair"]}):
+        pick = lambda st, k: float(np.mean([r[k] for r in res[st]["per_pair"] if sp(r["source"]) == s]))  # noqa: E731
+        out[s] = {"n_pairs": sum(sp(r["source"]) == s for r in res["raw"]["per_pair"]),
+                  "direct_raw": pick("raw", "direct"), "direct_zoomout": pick("zoomout", "direct"),
+                  "symmetric_zoomout": pick("zoomout", "symmetric"),
+                  "self_symmetry_zoomout": float(np.mean([r["self_symmetry"] for r in res["zoomout"]["per_shape"]
+                                                          if sp(r["shape"]) == s]))}
+    return out
 
 
 ABLATION_RUNS = os.path.join("benchmarks", "runs", "faust_unsup_ablation")
@@ -141,6 +169,20 @@ def main():
                               command=f"python experiments/train.py --config experiments/configs/{config} "
                                       f"--workdir benchmarks/runs/{run}; python experiments/generalisation.py "
                                       f"--models {gen_row}={rec['checkpoint']} --sets faust_test")
+    name, run, config, root, recs = TOSCA_ROW
+    if os.path.isfile(os.path.join(RES, recs)):
+        sups = [(label, f) for label, f in TOSCA_SUPERVISED if os.path.isfile(os.path.join(RES, f))]
+        rows[name] = dict(_full_row(os.path.join(RES, recs)), used_ground_truth=False,
+                          set=f"{root}/test_pairs.txt (TOSCA_animals' listed pairs between two test shapes, "
+                              "500 template rows)", checkpoint=f"benchmarks/runs/{run}", training=_history(run),
+                          records=recs, per_species=_per_species(os.path.join(RES, recs)),
+                          supervised_same_pairs=_full_row(os.path.join(RES, sups[0][1])) if sups else None,
+                          supervised=[{"label": label, "records": f, **_full_row(os.path.join(RES, f)),
+                                       "per_species": _per_species(os.path.join(RES, f))} for label, f in sups],
+                          command=f"python experiments/train.py --config experiments/configs/{config} --workdir "
+                                  f"benchmarks/runs/{run}; python experiments/evaluate.py --checkpoint "
+                                  f"benchmarks/runs/{run} --data_root {root} --pairs {root}/test_pairs.txt "
+                                  f"--n_landmarks 500 --out benchmarks/results/{recs}")
     for gen_row, (name, run, config) in HORSE_ROWS.items():
         rec = _rec(gen_row, "horse15")
         if rec:
@@ -183,7 +225,10 @@ def main():
               "×100, exact geodesics. `faust_unsupervised`: all 380 test pairs of FAUST_r scored on every landmark "
               f"(records: `{FULL_UNSUP}`; the supervised column: the WKS model on the same pairs, `{FULL_SUP}`). "
               "The other rows: 500 fixed template rows, on the 20-pair cycle subset of the test split "
-              "(dfmjax.generalisation) or the horse15 pairs. Nothing below read a correspondence file except "
+              "(dfmjax.generalisation), the horse15 pairs, or (`tosca_animals_unsupervised`, records "
+              f"`{TOSCA_ROW[4]}`; supervised column: `{TOSCA_SUPERVISED[0][1]}`, the same network with labels) the 26 listed TOSCA_animals pairs between "
+              "two test shapes of five species (split and recipe: `experiments/configs/tosca_animals_unsup_mirror.py`). "
+              "Nothing below read a correspondence file except "
               "the scoring. Test-time rows: `+tta<steps>` adapts the weights on the set's shapes "
               "(dfmjax.adapt); `+align` first rotates every shape of the set's pairs into a training shape's "
               "frame by the model's own unsupervised loss (dfmjax.alignment; settings chosen on rotated "
@@ -196,6 +241,20 @@ def main():
                                   f"{f(w['self_symmetry_zoomout'])}")
         lines.append(f"| {name} | {r['n_pairs']} | {f(r['direct_raw'])} | {f(r['direct_zoomout'])} | "
                      f"{f(r['symmetric_zoomout'])} | {f(r['self_symmetry_zoomout'])} | {wtxt} |")
+    tosca = rows.get(TOSCA_ROW[0])
+    if tosca:
+        sups = tosca["supervised"]
+        listed = ", ".join(f"{x['label']}: `{x['records']}`" for x in sups) or "none committed"
+        lines += ["", f"`{TOSCA_ROW[0]}` by species (its test pairs; raw direct · ZO direct / symmetric / "
+                      "self-symmetry), beside supervised runs on the same split and pairs "
+                      f"({listed}):", "",
+                  "| species | pairs | without labels | " + " | ".join(x["label"] for x in sups) + " |",
+                  "|---|---|---|" + "---|" * len(sups)]
+        cell = lambda c: (f"{f(c['direct_raw'])} · {f(c['direct_zoomout'])} / {f(c['symmetric_zoomout'])} / "  # noqa: E731
+                          f"{f(c['self_symmetry_zoomout'])}") if c else "–"
+        for sp_name, c in list(tosca["per_species"].items()) + [("all", tosca)]:
+            others = [x if sp_name == "all" else x["per_species"].get(sp_name) for x in sups]
+            lines.append(f"| {sp_name} | {c['n_pairs']} | {cell(c)} | " + " | ".join(cell(o) for o in others) + " |")
     if timing:
         lines += ["", f"Adaptation timing (`benchmarks/bench_adapt.py`, one 5k-vertex pair, 2-core CPU, load "
                       f"{timing['info']['load_average'][0]:.1f}): {timing['steps']} steps in "

@@ -26,10 +26,11 @@ from __future__ import annotations
 import faulthandler
 import json
 import os
+import re
 import sys
 import threading
 import time
-from typing import Any, Callable, Dict, Optional
+from typing import Any, Callable, Dict, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -48,7 +49,7 @@ from dfmjax.train_step import (PAIR_MAPS, bank_step_fn, gather_gt, gt_six_maps, 
 from dfmjax.unsupervised import orientation_tensor
 
 __all__ = ["TrainConfig", "TrainingDiverged", "gt_six_maps", "make_optimizer", "make_train_step", "train_step_fn",
-           "bank_step_fn", "make_bank_step", "map_pairs", "PAIR_MAPS", "device_bank", "commit_state", "step_pairs", "sample_pairs", "batch_for_step", "train",
+           "bank_step_fn", "make_bank_step", "map_pairs", "PAIR_MAPS", "device_bank", "commit_state", "step_pairs", "sample_pairs", "pair_groups", "batch_for_step", "train",
            "load_params", "check_workdir", "history_span_s"]
 
 _manager = manager  # the old private name (tests, scripts)
@@ -64,12 +65,41 @@ def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
     return optax.adam(sched)
 
 
-def sample_pairs(n_shapes: int, batch_pairs: int, seed: int, step: int) -> np.ndarray:
-    """``(batch_pairs, 2)`` indices of ordered pairs of distinct shapes for one step."""
+def sample_pairs(n_shapes: int, batch_pairs: int, seed: int, step: int,
+                 groups: Optional[np.ndarray] = None) -> np.ndarray:
+    """``(batch_pairs, 2)`` indices of ordered pairs of distinct shapes for one step.
+
+    ``groups``: ``(n_shapes,) int`` class of each shape (:func:`pair_groups`), or ``None``:
+    both shapes of a pair then come from one class; shapes alone in theirs are not drawn."""
     rng = np.random.default_rng([seed, step])
-    a = rng.integers(0, n_shapes, batch_pairs)
-    b = (a + rng.integers(1, n_shapes, batch_pairs)) % n_shapes
+    if groups is None:
+        a = rng.integers(0, n_shapes, batch_pairs)
+        b = (a + rng.integers(1, n_shapes, batch_pairs)) % n_shapes
+        return np.stack([a, b], axis=1)
+    groups = np.asarray(groups)
+    order = np.argsort(groups, kind="stable")  # shapes listed class by class
+    _, start, count = np.unique(groups[order], return_index=True, return_counts=True)
+    cls = np.searchsorted(np.unique(groups), groups)  # (n,) class rank of each shape
+    eligible = np.flatnonzero(count[cls] >= 2)
+    a = eligible[rng.integers(0, eligible.size, batch_pairs)]
+    pos = np.argsort(order)[a] - start[cls[a]]  # a's place within its class
+    b = order[start[cls[a]] + (pos + rng.integers(1, count[cls[a]])) % count[cls[a]]]
     return np.stack([a, b], axis=1)
+
+
+def pair_groups(names: Sequence[str], mode: str) -> Optional[np.ndarray]:
+    """``(n,) int`` class of each shape for :attr:`TrainConfig.pair_groups` ``mode``
+    (``"class"``: the name without its trailing digits), or ``None`` for ``""`` (any pair).
+    Raises :class:`DfmError` when no class holds two shapes."""
+    if not mode:
+        return None
+    stems = [re.sub(r"\d+$", "", n) for n in names]
+    uniq = sorted(set(stems))
+    groups = np.array([uniq.index(s) for s in stems], np.int64)
+    if np.bincount(groups).max() < 2:
+        raise DfmError(f"pair_groups={mode!r}: no class of the training split holds two shapes "
+                       f"(classes: {', '.join(uniq[:8])})")
+    return groups
 
 
 def device_bank(bank: ShapeBank, cfg: TrainConfig, mesh=None) -> Dict[str, Any]:
@@ -103,9 +133,11 @@ def commit_state(tree):
     return jax.device_put(tree, jax.local_devices()[0])
 
 
-def step_pairs(n_shapes: int, cfg: TrainConfig, step: int, rows: Optional[slice] = None) -> np.ndarray:
-    """``(B, 2) int32`` bank indices of step ``step``'s pairs (``rows``: this process's share)."""
-    idx = sample_pairs(n_shapes, cfg.batch_pairs, cfg.seed, step).astype(np.int32)
+def step_pairs(n_shapes: int, cfg: TrainConfig, step: int, rows: Optional[slice] = None,
+               groups: Optional[np.ndarray] = None) -> np.ndarray:
+    """``(B, 2) int32`` bank indices of step ``step``'s pairs (``rows``: this process's share;
+    ``groups``: :func:`pair_groups` of the bank's names under ``cfg.pair_groups``)."""
+    idx = sample_pairs(n_shapes, cfg.batch_pairs, cfg.seed, step, groups).astype(np.int32)
     return idx if rows is None else idx[rows]
 
 
@@ -115,7 +147,7 @@ def batch_for_step(bank: ShapeBank, cfg: TrainConfig, step: int, rows: Optional[
 
     ``rows``: only these pairs of the step's batch (a process's share in a multi-process run).
     """
-    idx = step_pairs(len(bank.names), cfg, step, rows)
+    idx = step_pairs(len(bank.names), cfg, step, rows, pair_groups(bank.names, cfg.pair_groups))
     rec_m, rec_n = bank.take(idx[:, 0]), bank.take(idx[:, 1])
     return rec_m, rec_n, gather_gt(gt_arrays(bank, cfg), idx[:, 0], idx[:, 1])
 
@@ -288,9 +320,10 @@ def train(
     t0, s0 = time.time(), start
     loss = float("nan")
     n_shapes = len(bank.names)
+    groups = pair_groups(bank.names, cfg.pair_groups)
     try:
         for step in range(start + 1, last + 1):
-            idx = step_pairs(n_shapes, cfg, step, rows)
+            idx = step_pairs(n_shapes, cfg, step, rows, groups)
             idx = jnp.asarray(idx) if mesh is None else dist.shard_batch(idx, mesh, cfg.batch_pairs)
             params, opt_state, loss_j, finite = step_fn(params, opt_state, dbank, idx, jax.random.fold_in(base_key, step))
             if not bool(finite):  # every step: the update was refused inside the step

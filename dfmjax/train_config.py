@@ -3,7 +3,7 @@
 It sits below both :mod:`dfmjax.train` (the loop) and :mod:`dfmjax.checkpoint`
 (workdir I/O), so neither has to import the other. ``config.json`` of a workdir is
 :meth:`TrainConfig.to_dict`; files written by older versions (without the newer
-fields ``val_split``, ``loss``, ``loss_cfg``, ``point_*``) load with those fields' defaults.
+fields ``val_split``, ``loss``, ``loss_cfg``, ``point_*``, ``pair_groups``) load with those fields' defaults.
 """
 
 from __future__ import annotations
@@ -16,7 +16,9 @@ from typing import Any, Dict, Tuple
 from dfmjax.errors import DfmError
 from dfmjax.model import ModelConfig
 
-__all__ = ["TrainConfig"]
+__all__ = ["TrainConfig", "PAIR_GROUPS"]
+
+PAIR_GROUPS = ("", "class")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +44,11 @@ class TrainConfig:
         Supervised DiffusionNet only.
       point_samples: landmarks drawn per pair for it (>= 1).
       point_temperature: its softmax temperature (> 0).
+      pair_groups: which ordered pairs a step draws: ``""`` (default) any two distinct
+        shapes of the split; ``"class"`` two shapes of one class, the class being the name
+        without its trailing digits (TOSCA's ``cat0``, ``cat10``: ``cat``), for collections
+        of several species, where a cat-to-dog map has no meaning. Shapes alone in their
+        class are then never drawn.
       val_split: the split those pairs come from: ``""`` = the training split itself (a
         sanity check), ``"val"`` = the held-out validation shapes of
         :meth:`dfmjax.datasets.ShapeDataset.split` (train with ``split="fit"``), the split
@@ -66,8 +73,12 @@ class TrainConfig:
     point_weight: float = 0.0
     point_samples: int = 256
     point_temperature: float = 0.05
+    pair_groups: str = ""
 
     def __post_init__(self):
+        if self.pair_groups not in PAIR_GROUPS:
+            raise DfmError(f"bad training config (TrainConfig.pair_groups): {self.pair_groups!r}, expected one "
+                           f"of {PAIR_GROUPS}")
         if self.loss not in ("supervised", "unsupervised"):
             raise DfmError(f"unknown loss {self.loss!r}: expected 'supervised' or 'unsupervised'")
         object.__setattr__(self, "loss_cfg", tuple(sorted(tuple(x) for x in self.loss_cfg)))

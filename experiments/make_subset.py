@@ -7,7 +7,12 @@ r"""Carve a sub-collection out of a dataset root, with its own train/test split.
 writes ``<out>/shapes/`` with symbolic links to the named meshes and their ``corres/``
 files (nothing is copied, the source stays read-only), ``<out>/train.txt`` and
 ``<out>/test.txt``, so that ``train.py`` / ``evaluate.py`` read it like any dataset root
-(``split="train"``, ``--pairs test``). Names are checked before anything is written.
+(``split="train"``, ``--pairs test``). Where the source root lists its test pairs
+(``test_pairs.txt``, as TOSCA_animals does: pairs within a species), the ones between two
+test shapes go to ``<out>/test_pairs.txt`` (``evaluate.py --pairs <out>/test_pairs.txt``).
+``--notrain_labels`` links no ground-truth file of a training shape, so that a run on the
+subset shows it reads none (unsupervised training). Names are checked before anything is
+written.
 """
 
 import os
@@ -23,13 +28,14 @@ FLAGS = flags.FLAGS
 flags.DEFINE_string("data_root", None, "Source dataset root. Required.")
 flags.DEFINE_list("train", [], "Training shape names.")
 flags.DEFINE_list("test", [], "Test shape names.")
+flags.DEFINE_bool("train_labels", True, "Link the training shapes' ground-truth (corres/) files.")
 flags.DEFINE_string("out", None, "Output root (created; must be empty or hold an earlier subset). Required.")
 
 
 def main(argv):
     from dfmjax import preflight
     from dfmjax.cache import atomic_write_text
-    from dfmjax.datasets import ShapeDataset
+    from dfmjax.datasets import ShapeDataset, read_pairs
 
     cli.start(argv, None)
     for f in ("data_root", "out"):
@@ -54,15 +60,24 @@ def main(argv):
             os.remove(dst)
         os.symlink(os.path.abspath(src), dst)
 
+    labelled = set(names if FLAGS.train_labels else FLAGS.test)
     for n in names:
         path = ds.mesh_path(n)
         link(path, os.path.join(shapes, os.path.basename(path)))
-        for f in os.listdir(ds.corres_dir):
+        for f in os.listdir(ds.corres_dir) if n in labelled else ():
             if f.split(".")[0] == n:
                 link(os.path.join(ds.corres_dir, f), os.path.join(shapes, "corres", f))
     atomic_write_text(os.path.join(FLAGS.out, "train.txt"), "".join(n + "\n" for n in FLAGS.train))
     atomic_write_text(os.path.join(FLAGS.out, "test.txt"), "".join(n + "\n" for n in FLAGS.test))
-    print(f"wrote {FLAGS.out}: {len(FLAGS.train)} training and {len(FLAGS.test)} test shapes (links to {ds.mesh_dir})")
+    listed = os.path.join(FLAGS.data_root, "test_pairs.txt")
+    note = ""
+    if os.path.isfile(listed):
+        test = set(FLAGS.test)
+        kept = [(a, b) for a, b in read_pairs(listed) if a in test and b in test]
+        atomic_write_text(os.path.join(FLAGS.out, "test_pairs.txt"), "".join(f"{a}\t{b}\n" for a, b in kept))
+        note = f", {len(kept)} of the source's listed test pairs"
+    print(f"wrote {FLAGS.out}: {len(FLAGS.train)} training and {len(FLAGS.test)} test shapes{note} "
+          f"(links to {ds.mesh_dir}{'' if FLAGS.train_labels else '; no training labels'})")
 
 
 if __name__ == "__main__":

@@ -180,3 +180,29 @@ def test_evaluate_symmetric_flag_lists_exactly_the_refiners_modes():
     m = re.search(r"--symmetric: <([^>]*)>", out + err)
     assert m, "no --symmetric enum in evaluate.py --helpfull"
     assert tuple(m.group(1).split("|")) == SYMMETRIC_MODES
+
+
+def test_make_subset_links_test_labels_only_and_keeps_the_listed_test_pairs(tmp_path):
+    """make_subset.py --notrain_labels: the training shapes' corres/ files are not linked (an
+    unsupervised run on the subset cannot read them), the test shapes' are; the source's
+    test_pairs.txt is cut to the pairs between two test shapes; a name in both splits is refused."""
+    import shutil
+
+    data = _tiny_dataset(tmp_path / "data")
+    for name in ("c", "d"):
+        shutil.copy(data / "shapes" / "b.off", data / "shapes" / f"{name}.off")
+        for suf in (".vts", ".sym.vts"):
+            shutil.copy(data / "shapes" / "corres" / f"b{suf}", data / "shapes" / "corres" / f"{name}{suf}")
+    (data / "test_pairs.txt").write_text("a\tb\nb\tc\nc\td\na\td\n")
+    out = tmp_path / "sub"
+    rc, stdout, err = _run("make_subset.py", "--data_root", str(data), "--train", "a,b", "--test", "c,d",
+                           "--notrain_labels", "--out", str(out))
+    assert rc == 0, err
+    assert sorted(os.listdir(out / "shapes" / "corres")) == ["c.sym.vts", "c.vts", "d.sym.vts", "d.vts"]
+    assert sorted(f for f in os.listdir(out / "shapes") if f.endswith(".off")) == ["a.off", "b.off", "c.off", "d.off"]
+    assert (out / "test_pairs.txt").read_text().split() == ["c", "d"]
+    assert (out / "train.txt").read_text().split() == ["a", "b"]
+    rc, _, err = _run("make_subset.py", "--data_root", str(data), "--train", "a,c", "--test", "c,d",
+                      "--out", str(tmp_path / "sub2"))
+    _assert_one_clear_line(rc, err, "c")
+    assert not (tmp_path / "sub2").exists()

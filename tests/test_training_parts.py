@@ -192,3 +192,28 @@ def test_kpconv_trains_checkpoints_and_matches(family, tmp_path):
     rg = guided.match(ma, mb, which=("direct_ab",))
     p = np.asarray(rg.refined["direct_ab"])
     assert p.shape == (ma.n_vertices,) and p.min() >= 0 and p.max() < mb.n_vertices
+
+
+def test_class_grouped_pairs_stay_within_a_class_and_cover_it():
+    """pair_groups='class' (multi-species collections such as TOSCA): every drawn pair joins two
+    distinct shapes of one class, a shape alone in its class is never drawn, every ordered
+    pair of a class is reached; the default draw is unchanged, and a split without any
+    class of two is refused by name."""
+    from dfmjax.train import pair_groups, sample_pairs
+
+    names = ["cat0", "cat1", "cat10", "dog0", "dog1", "wolf0", "horse0", "horse5", "horse6"]
+    groups = pair_groups(names, "class")
+    stem = [n.rstrip("0123456789") for n in names]
+    seen = set()
+    for step in range(400):
+        for a, b in sample_pairs(len(names), 4, 0, step, groups):
+            assert a != b and stem[a] == stem[b] and names[a] != "wolf0", (names[a], names[b])
+            seen.add((int(a), int(b)))
+    expected = {(a, b) for a in range(9) for b in range(9) if a != b and stem[a] == stem[b]}
+    assert seen == expected
+    assert pair_groups(names, "") is None
+    np.testing.assert_array_equal(sample_pairs(9, 4, 0, 7), sample_pairs(9, 4, 0, 7, None))
+    with pytest.raises(DfmError, match="no class"):
+        pair_groups(["cat0", "dog0"], "class")
+    with pytest.raises(DfmError, match="pair_groups"):
+        TrainConfig(pair_groups="species")
