@@ -427,4 +427,6 @@ EXTRA_LEARNED = (
     ("Ours, WKS input, the point loss at weight 3 on the paper's 10,000 steps (faust_wks_point_10k, trained on "
      "000-069; final step chosen on validation), feature-guided ZoomOut (w = 0.5, step 5)",
      "faust_wks_point10k_fg05s5_test380.json"),
+    ("Ours, WKS input, faust_wks_point_10k's settings retrained on all of 000-079 (the protocol's last step), "
+     "feature-guided ZoomOut (w = 0.5, step 5)", "faust_wks_point10k_all_fg05s5_test380.json"),
 )
