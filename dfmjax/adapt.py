@@ -35,7 +35,8 @@ from dfmjax.batching import ShapeBank, bank_from_meshes
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh
 from dfmjax.model import ModelConfig
-from dfmjax.train import TrainingDiverged, commit_state, device_bank, make_bank_step, make_optimizer, step_pairs
+from dfmjax.train import (TrainingDiverged, commit_state, device_bank, make_bank_step, make_optimizer, pair_groups,
+                          step_pairs)
 from dfmjax.train_config import TrainConfig
 from dfmjax.unsupervised import orientation_tensor
 
@@ -55,6 +56,9 @@ class AdaptConfig:
       augment: the backbone's training augmentation (off by default: the shapes are
         the ones to be matched, as they are).
       seed: seed of the pair draws and of the coupling term's point samples.
+      pair_groups: ``""`` any two of the shapes; ``"class"`` two of one class (the name
+        without trailing digits, :attr:`dfmjax.train.TrainConfig.pair_groups`), for a
+        collection of several species.
     """
 
     steps: int = 200
@@ -63,6 +67,7 @@ class AdaptConfig:
     loss_cfg: Tuple[Tuple[str, Any], ...] = ()
     augment: bool = False
     seed: int = 0
+    pair_groups: str = ""
 
     def __post_init__(self):
         for name, lo in (("steps", 1), ("batch_pairs", 1), ("seed", 0)):
@@ -78,7 +83,8 @@ def adapt_train_config(model: ModelConfig, acfg: AdaptConfig, data_root: str = "
     """The :class:`TrainConfig` an adaptation runs as: the unsupervised loss, constant ``lr``."""
     return TrainConfig(model=model, data_root=data_root, split=split, batch_pairs=acfg.batch_pairs,
                        steps=acfg.steps, lr=float(acfg.lr), lr_end=float(acfg.lr), seed=acfg.seed,
-                       augment=acfg.augment, n_val_pairs=0, loss="unsupervised", loss_cfg=acfg.loss_cfg)
+                       augment=acfg.augment, n_val_pairs=0, loss="unsupervised", loss_cfg=acfg.loss_cfg,
+                       pair_groups=acfg.pair_groups)
 
 
 @functools.lru_cache(maxsize=8)
@@ -122,8 +128,9 @@ def adapt(model: ModelConfig, params, bank: ShapeBank, acfg: AdaptConfig = Adapt
     losses = np.zeros(acfg.steps, np.float32)
     n = len(bank.names)
     bar = tqdm(range(1, acfg.steps + 1), desc="adapting", disable=not progress, file=sys.stderr)
+    groups = pair_groups(bank.names, tcfg.pair_groups)
     for step in bar:
-        idx = jnp.asarray(step_pairs(n, tcfg, step))
+        idx = jnp.asarray(step_pairs(n, tcfg, step, groups=groups))
         params, opt_state, loss, finite = step_fn(params, opt_state, dbank, idx, jax.random.fold_in(base_key, step))
         if not bool(finite):
             raise TrainingDiverged(f"test-time adaptation diverged (step {step}): a non-finite loss or gradient; "

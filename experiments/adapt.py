@@ -38,6 +38,8 @@ flags.DEFINE_float("lr", 1e-4, "Constant Adam learning rate.")
 flags.DEFINE_integer("batch_pairs", 1, "Pairs per step.")
 flags.DEFINE_integer("max_pairs", 0, "Use only the shapes of the first N pairs (0: all).")
 flags.DEFINE_integer("seed", 0, "Seed of the pair draws and point samples.")
+flags.DEFINE_enum("pair_groups", "any", ["any", "class"], "Pairs a step draws: any two of the shapes, or two of one "
+                  "class (the name without trailing digits: cat0, cat10 -> cat), for several species.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
 flags.DEFINE_bool("progress", True, "Progress bars (--noprogress for logs).")
 
@@ -81,7 +83,8 @@ def main(argv):
     from dfmjax.batching import build_bank
     from dfmjax.unsupervised import orientation_tensor
 
-    acfg = AdaptConfig(steps=FLAGS.steps, lr=FLAGS.lr, batch_pairs=FLAGS.batch_pairs, seed=FLAGS.seed)
+    acfg = AdaptConfig(steps=FLAGS.steps, lr=FLAGS.lr, batch_pairs=FLAGS.batch_pairs, seed=FLAGS.seed,
+                       pair_groups="" if FLAGS.pair_groups == "any" else FLAGS.pair_groups)
     t0 = time.time()
     bank = build_bank(ds, names, cfg.model, with_gt=False, orient_fn=orientation_tensor,
                       progress=FLAGS.progress)

@@ -217,3 +217,8 @@ def test_class_grouped_pairs_stay_within_a_class_and_cover_it():
         pair_groups(["cat0", "dog0"], "class")
     with pytest.raises(DfmError, match="pair_groups"):
         TrainConfig(pair_groups="species")
+    from dfmjax.adapt import AdaptConfig, adapt_train_config  # test-time adaptation draws its pairs the same way
+
+    assert adapt_train_config(ModelConfig(), AdaptConfig(pair_groups="class")).pair_groups == "class"
+    with pytest.raises(DfmError, match="pair_groups"):
+        adapt_train_config(ModelConfig(), AdaptConfig(pair_groups="species"))
