@@ -77,36 +77,36 @@ FULL_UNSUP = "faust_unsup_mirror_test380.json"
 FULL_SUP = "faust_wks_test380.json"
 
 
-def _full_row(path):
-    """The issue's columns from an evaluate.py result: means of its per-pair / per-shape records."""
+def _columns(res, species=None):
+    """The issue's columns of an evaluate.py result: means of its per-pair / per-shape records,
+    over the pairs and shapes of one species (:func:`dfmjax.datasets.shape_class`) or all."""
     import numpy as np
 
-    res = json.load(open(path))
-    pp = lambda st, k: float(np.mean([r[k] for r in res[st]["per_pair"]]))  # noqa: E731
-    return {"n_pairs": len(res["raw"]["per_pair"]), "direct_raw": pp("raw", "direct"),
+    from dfmjax.datasets import shape_class
+
+    keep = lambda name: species is None or shape_class(name) == species  # noqa: E731
+    pp = lambda st, k: float(np.mean([r[k] for r in res[st]["per_pair"] if keep(r["source"])]))  # noqa: E731
+    return {"n_pairs": sum(keep(r["source"]) for r in res["raw"]["per_pair"]), "direct_raw": pp("raw", "direct"),
             "direct_zoomout": pp("zoomout", "direct"), "symmetric_zoomout": pp("zoomout", "symmetric"),
-            "self_symmetry_zoomout": float(np.mean([r["self_symmetry"] for r in res["zoomout"]["per_shape"]])),
-            "wall_time_s": res.get("wall_time_s")}
+            "self_symmetry_zoomout": float(np.mean([r["self_symmetry"] for r in res["zoomout"]["per_shape"]
+                                                    if keep(r["shape"])]))}
 
 
-def _per_species(path):
-    """``{species: {n_pairs, direct_raw, direct_zoomout, symmetric_zoomout, self_symmetry_zoomout}}``
-    of an evaluate.py result on a multi-species collection (species: the name without its digits)."""
-    import re
+def _timed_columns(res):
+    """:func:`_columns` of a whole evaluate.py result, with its wall time."""
+    return dict(_columns(res), wall_time_s=res.get("wall_time_s"))
 
-    import numpy as np
 
-    res = json.load(open(path))
-    sp = lambda n: re.sub(r"\d+$", "", n)  # noqa: E731
-    out = {}
-    for s in sorted({sp(r["source"]) for r in res["raw"]["per_pair"]}):
-        pick = lambda st, k: float(np.mean([r[k] for r in res[st]["per_pair"] if sp(r["source"]) == s]))  # noqa: E731
-        out[s] = {"n_pairs": sum(sp(r["source"]) == s for r in res["raw"]["per_pair"]),
-                  "direct_raw": pick("raw", "direct"), "direct_zoomout": pick("zoomout", "direct"),
-                  "symmetric_zoomout": pick("zoomout", "symmetric"),
-                  "self_symmetry_zoomout": float(np.mean([r["self_symmetry"] for r in res["zoomout"]["per_shape"]
-                                                          if sp(r["shape"]) == s]))}
-    return out
+def _full_row(path):
+    """:func:`_timed_columns` of the evaluate.py result at ``path``."""
+    return _timed_columns(json.load(open(path)))
+
+
+def _per_species(res):
+    """``{species: columns}`` of an evaluate.py result on a multi-species collection."""
+    from dfmjax.datasets import shape_class
+
+    return {s: _columns(res, s) for s in sorted({shape_class(r["source"]) for r in res["raw"]["per_pair"]})}
 
 
 ABLATION_RUNS = os.path.join("benchmarks", "runs", "faust_unsup_ablation")
@@ -171,14 +171,16 @@ def main():
                                       f"--models {gen_row}={rec['checkpoint']} --sets faust_test")
     name, run, config, root, recs = TOSCA_ROW
     if os.path.isfile(os.path.join(RES, recs)):
-        sups = [(label, f) for label, f in TOSCA_SUPERVISED if os.path.isfile(os.path.join(RES, f))]
-        rows[name] = dict(_full_row(os.path.join(RES, recs)), used_ground_truth=False,
+        load = lambda f: json.load(open(os.path.join(RES, f)))  # noqa: E731
+        sups = [(label, f, load(f)) for label, f in TOSCA_SUPERVISED if os.path.isfile(os.path.join(RES, f))]
+        res = load(recs)
+        rows[name] = dict(_timed_columns(res), used_ground_truth=False,
                           set=f"{root}/test_pairs.txt (TOSCA_animals' listed pairs between two test shapes, "
                               "500 template rows)", checkpoint=f"benchmarks/runs/{run}", training=_history(run),
-                          records=recs, per_species=_per_species(os.path.join(RES, recs)),
-                          supervised_same_pairs=_full_row(os.path.join(RES, sups[0][1])) if sups else None,
-                          supervised=[{"label": label, "records": f, **_full_row(os.path.join(RES, f)),
-                                       "per_species": _per_species(os.path.join(RES, f))} for label, f in sups],
+                          records=recs, per_species=_per_species(res),
+                          supervised_same_pairs=_timed_columns(sups[0][2]) if sups else None,
+                          supervised=[{"label": label, "records": f, **_timed_columns(r), "per_species": _per_species(r)}
+                                      for label, f, r in sups],
                           command=f"python experiments/train.py --config experiments/configs/{config} --workdir "
                                   f"benchmarks/runs/{run}; python experiments/evaluate.py --checkpoint "
                                   f"benchmarks/runs/{run} --data_root {root} --pairs {root}/test_pairs.txt "

@@ -36,7 +36,7 @@ from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, load_mesh, total_area
 from dfmjax.spectral import Basis, fmap_from_landmarks, laplacian_basis
 
-__all__ = ["ShapeDataset", "GroundTruth", "read_index_file", "read_vts", "read_mask", "read_pairs", "landmark_subset", "MESH_EXTENSIONS"]
+__all__ = ["ShapeDataset", "GroundTruth", "read_index_file", "read_vts", "read_mask", "read_pairs", "landmark_subset", "shape_class", "MESH_EXTENSIONS"]
 
 MESH_EXTENSIONS = (".off", ".ply", ".obj")
 
@@ -97,6 +97,11 @@ def read_mask(path: str, expected_len: int) -> np.ndarray:
     if not np.all((vals == 0) | (vals == 1)):
         raise DfmError(f"{path}: landmark mask must hold only 0 and 1")
     return vals.astype(bool)
+
+
+def shape_class(name: str) -> str:
+    """A shape's class: its name without trailing digits (TOSCA's ``cat10`` -> ``cat``)."""
+    return re.sub(r"\d+$", "", name)
 
 
 def read_pairs(path: str) -> List[Tuple[str, str]]:

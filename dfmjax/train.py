@@ -26,7 +26,6 @@ from __future__ import annotations
 import faulthandler
 import json
 import os
-import re
 import sys
 import threading
 import time
@@ -40,6 +39,7 @@ import optax
 from dfmjax.batching import ShapeBank, build_bank
 from dfmjax.cache import atomic_write_text
 from dfmjax.checkpoint import committed_steps, fault_point, load_params, manager, read_config, restore_checkpoint, save_checkpoint, write_config
+from dfmjax.datasets import shape_class
 from dfmjax.errors import DfmError
 from dfmjax.model import init_params
 from dfmjax.train_config import TrainConfig
@@ -76,10 +76,9 @@ def sample_pairs(n_shapes: int, batch_pairs: int, seed: int, step: int,
         a = rng.integers(0, n_shapes, batch_pairs)
         b = (a + rng.integers(1, n_shapes, batch_pairs)) % n_shapes
         return np.stack([a, b], axis=1)
-    groups = np.asarray(groups)
-    order = np.argsort(groups, kind="stable")  # shapes listed class by class
-    _, start, count = np.unique(groups[order], return_index=True, return_counts=True)
-    cls = np.searchsorted(np.unique(groups), groups)  # (n,) class rank of each shape
+    _, cls, count = np.unique(groups, return_inverse=True, return_counts=True)  # (n,) class rank of each shape
+    order = np.argsort(cls, kind="stable")  # shapes listed class by class
+    start = np.cumsum(count) - count  # where each class begins in ``order``
     eligible = np.flatnonzero(count[cls] >= 2)
     a = eligible[rng.integers(0, eligible.size, batch_pairs)]
     pos = np.argsort(order)[a] - start[cls[a]]  # a's place within its class
@@ -93,12 +92,10 @@ def pair_groups(names: Sequence[str], mode: str) -> Optional[np.ndarray]:
     Raises :class:`DfmError` when no class holds two shapes."""
     if not mode:
         return None
-    stems = [re.sub(r"\d+$", "", n) for n in names]
-    uniq = sorted(set(stems))
-    groups = np.array([uniq.index(s) for s in stems], np.int64)
+    uniq, groups = np.unique([shape_class(n) for n in names], return_inverse=True)
     if np.bincount(groups).max() < 2:
         raise DfmError(f"pair_groups={mode!r}: no class of the training split holds two shapes "
-                       f"(classes: {', '.join(uniq[:8])})")
+                       f"(classes: {', '.join(map(str, uniq[:8]))})")
     return groups
 
 
