@@ -15,6 +15,8 @@ Reads, without running anything:
   (``refine_large.json``, ``refine_dnfull.json``, ``refine_kpconv.json``, ``refine_point*.json``),
   and faust_wks_10k adapted on the validation shapes without labels (``refine_10k_tta200.json``):
   the training levers after refinement;
+* ``benchmarks/results/refine_point10k_selfw.json``: the self maps' own feature weight on
+  faust_wks_point_10k's last checkpoint (:data:`PER_MAP_FILES`);
 * ``benchmarks/results/consensus_val.json`` and ``consensus_point10k_val.json``
   (``experiments/consensus_ablation.py``; faust_wks and faust_wks_point_10k): every ordered
   pair of the validation split refined, then each map re-chosen from its routes through
@@ -70,6 +72,30 @@ SCHEDULE_VARIANT = "features05_step5"
 
 # Consensus runs (experiments/consensus_ablation.py) rendered, in this order, where committed.
 CONSENSUS_FILES = ("consensus_val.json", "consensus_point10k_val.json")
+
+
+# Refinement ablations of one map kind at a time on a later checkpoint: file -> (heading, the
+# variant the others are compared with, what was chosen from it)
+PER_MAP_FILES = {
+    "refine_point10k_selfw.json": (
+        "The self maps' feature weight", "features05_step5",
+        "The direct maps are best at weight 0.5 and the symmetric maps do not move (2.62-2.63 up to weight 1); "
+        "the self maps gain from weight 1.0 with the involution kept (-5.4%). Chosen: "
+        "`RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0, involutive_self=True)` "
+        "(`evaluate.py --feature_weight 0.5 --self_feature_weight 1.0 --involutive_self --zoomout_step 5`): "
+        "each map kind at its own best weight, 1.45 / 2.62 / 2.25 on these pairs."),
+}
+
+
+def _refine_table(ra, title, base_v, base_label, row, rel, trip):
+    """Markdown lines of one refine_ablation.py output: every variant against ``base_v``."""
+    base = ra["rows"].get(base_v)
+    lines = ["", f"## {title} ({next(iter(ra['rows'].values()))['n_pairs']} pairs, checkpoint "
+                 f"`{ra['checkpoint']}`, raw maps {trip(ra['raw'])})", "",
+             f"| refinement | direct | symmetric | self-symmetry | vs {base_label} |", "|---|---|---|---|---|"]
+    for v, r in ra["rows"].items():
+        lines.append(row(v, r, "–" if v == base_v or not base else rel(r, base)))
+    return lines
 
 
 def _maps_checkpoint(maps_command: str) -> str:
@@ -128,13 +154,7 @@ def main():
         ra = json.load(open(path))
         doc["refinement"] = {"source": "refine_ablation.json", "checkpoint": ra["checkpoint"], "rows": ra["rows"],
                              "raw": ra["raw"], "command": ra["command"]}
-        base = ra["rows"].get("zoomout")
-        lines += ["", f"## Refinement levers ({next(iter(ra['rows'].values()))['n_pairs']} pairs, checkpoint "
-                      f"`{ra['checkpoint']}`, raw maps {trip(ra['raw'])})", "",
-                  "| refinement | direct | symmetric | self-symmetry | vs ZoomOut per map |", "|---|---|---|---|---|"]
-        for v, r in ra["rows"].items():
-            vs = "–" if v == "zoomout" or not base else rel(r, base)
-            lines.append(row(v, r, vs))
+        lines += _refine_table(ra, "Refinement levers", "zoomout", "ZoomOut per map", row, rel, trip)
         lines += ["", f"From `{ra['command']}` (per-pair records: `refine_ablation.json.records/`)."]
     # the training levers after refinement: faust_wks_10k's checkpoints and the other backbones on the same
     # 12 pairs and variant
@@ -163,6 +183,15 @@ def main():
         lines += ["", "Records: `<name>.json.records/` beside each of " +
                   ", ".join(f"`{n}.json`" for n, _ in sched) + " (made by `experiments/refine_ablation.py`, "
                   "commands in the JSON)."]
+    for fname, (title, base_v, note) in PER_MAP_FILES.items():
+        q = os.path.join(RES, fname)
+        if not os.path.isfile(q):
+            continue
+        rs = json.load(open(q))
+        doc.setdefault("per_map", []).append({"source": fname, "checkpoint": rs["checkpoint"], "rows": rs["rows"],
+                                              "raw": rs["raw"], "command": rs["command"], "note": note})
+        lines += _refine_table(rs, title, base_v, base_v, row, rel, trip)
+        lines += ["", note, "", f"From `{rs['command']}` (per-pair records: `{fname}.records/`)."]
     for fname in CONSENSUS_FILES:
         q = os.path.join(RES, fname)
         if not os.path.isfile(q):

@@ -146,7 +146,7 @@ def evaluate(
     todo = [j for j in jobs if (j[0], j[1]) not in done]
     my_names = sorted({n for a, b, _ in todo for n in (a, b)})
     prepared, desc, feats = {}, {}, {}
-    guided = readout or (refine and bool(getattr(getattr(matcher, "refinement", None), "feature_weight", 0)))
+    guided = readout or (refine and bool(getattr(getattr(matcher, "refinement", None), "guided", False)))
     for n in tqdm(my_names, desc="descriptors", disable=not progress, file=sys.stderr):
         prepared[n] = matcher.prepare(dataset.mesh(n))
         desc[n] = matcher.descriptors(prepared[n])

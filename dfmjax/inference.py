@@ -235,7 +235,7 @@ class Matcher:
         desc_b = self.descriptors(b) if desc_b is None else desc_b
         refine = refine and self.k_refine > self.model.k
         feats = (None, None)
-        if (refine and self.refinement.feature_weight) or self.readout_feature_weight:
+        if (refine and self.refinement.guided) or self.readout_feature_weight:
             feats = (self.vertex_features(a) if feats_a is None else feats_a,
                      self.vertex_features(b) if feats_b is None else feats_b)
         maps, raw, (refined, refined_ok), readout = self._pair_fn(which, refine)(

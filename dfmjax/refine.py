@@ -24,7 +24,9 @@ an index into y) under a :class:`RefineConfig`:
   ``[Feat1, Feat2]`` of the two shapes, in the pairing the map's functional map was solved
   with (direct: ``[F1, F2]`` against ``[G1, G2]``; symmetric and self: the target's halves
   swapped, ``[F2, F1]``), each channel scaled to unit area-weighted mean square and the
-  whole to the spectral embedding's size, times the weight (:func:`feature_guides`).
+  whole to the spectral embedding's size, times the weight (:func:`feature_guides`);
+  ``self_feature_weight`` gives the self maps their own weight (on the validation split the
+  self maps gain from a larger one than the direct maps: ``refine_point10k_selfw.md``).
 
 Which of these helps is measured on the validation split by
 ``experiments/refine_ablation.py`` (``benchmarks/results/refine_ablation.{json,md}``).
@@ -71,6 +73,7 @@ class RefineConfig:
       bijective: refine each map with its inverse (not with ``n_samples``).
       feature_weight: weight of the per-vertex features in ZoomOut's point-map steps (0:
         plain ZoomOut; > 0 needs ``features`` in :func:`refine_six`'s shapes).
+      self_feature_weight: the same weight for the self maps only (``None``: ``feature_weight``).
     """
 
     k_end: int = 100
@@ -80,6 +83,7 @@ class RefineConfig:
     n_samples: int = 0
     bijective: bool = False
     feature_weight: float = 0.0
+    self_feature_weight: Optional[float] = None
 
     def __post_init__(self):
         if self.symmetric not in SYMMETRIC_MODES:
@@ -90,13 +94,29 @@ class RefineConfig:
             raise ValueError("bijective refinement runs on every vertex, without involutive_self")
         if self.feature_weight < 0 or (self.feature_weight and self.bijective):
             raise ValueError(f"feature_weight must be >= 0 and is not for bijective refinement, got {self}")
+        if self.self_feature_weight is not None and (self.self_feature_weight < 0 or self.bijective):
+            raise ValueError(f"self_feature_weight must be >= 0 and is not for bijective refinement, got {self}")
+
+    def weight_of(self, name: str) -> float:
+        """The feature weight of point map ``name`` (a key of :data:`P2P_SPEC`)."""
+        if name.startswith("self") and self.self_feature_weight is not None:
+            return float(self.self_feature_weight)
+        return float(self.feature_weight)
+
+    @property
+    def guided(self) -> bool:
+        """Whether any map is feature-guided (then :func:`refine_six` needs ``features``)."""
+        return bool(self.feature_weight or self.self_feature_weight)
 
     def record(self) -> Dict:
-        """The settings as result records store them: ``feature_weight`` only when it is set,
-        so that records written before the field existed keep matching their settings."""
+        """The settings as result records store them: ``feature_weight`` and
+        ``self_feature_weight`` only when set, so that records written before the fields
+        existed keep matching their settings."""
         d = dataclasses.asdict(self)
         if not d["feature_weight"]:
             del d["feature_weight"]
+        if d["self_feature_weight"] is None:
+            del d["self_feature_weight"]
         return d
 
 
@@ -153,9 +173,9 @@ def _run_zoomout(name: str, maps: SixMaps, shapes, cfg: RefineConfig, kw) -> Dic
         kw_s = {"samples_a": s["samples"], "samples_b": t["samples"], "mask_a": s["mask"]}
     else:
         kw_s = {"mass_b": t["mass"], "mask_a": s["mask"], "mask_b": t["mask"]}
-    if cfg.feature_weight:
+    if cfg.weight_of(name):
         # C's source keeps its [F1, F2]; its target's halves are swapped unless the map is direct
-        g_s, g_t = (feature_guides(x["features"], x["mass"], x["mask"], cfg.feature_weight, cfg.k_end)
+        g_s, g_t = (feature_guides(x["features"], x["mass"], x["mask"], cfg.weight_of(name), cfg.k_end)
                     for x in (s, t))
         if not name.startswith("direct"):
             half = g_t.shape[1] // 2
@@ -194,7 +214,7 @@ def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], w
 
     def key(name):  # involutive matters for self maps only, so direct maps are shared across it
         return (name, cfg.k_end, cfg.step, cfg.involutive_self and name.startswith("self"), cfg.n_samples,
-                cfg.bijective, cfg.feature_weight)
+                cfg.bijective, cfg.weight_of(name))
 
     needed = _needs(which, cfg)
     for name in needed:

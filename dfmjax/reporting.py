@@ -429,4 +429,7 @@ EXTRA_LEARNED = (
      "faust_wks_point10k_fg05s5_test380.json"),
     ("Ours, WKS input, faust_wks_point_10k's settings retrained on all of 000-079 (the protocol's last step), "
      "feature-guided ZoomOut (w = 0.5, step 5)", "faust_wks_point10k_all_fg05s5_test380.json"),
+    ("Ours, WKS input, faust_wks_point_10k_all, feature-guided ZoomOut with the self maps at their own weight "
+     "(w = 0.5, self maps 1.0 kept involutions, step 5: chosen on validation)",
+     "faust_wks_point10k_all_fg05s5_self10inv_test380.json"),
 )

@@ -50,6 +50,8 @@ flags.DEFINE_integer("zoomout_step", 1, "ZoomOut's basis increment.")
 flags.DEFINE_float("feature_weight", 0.0, "Feature-guided ZoomOut: weight of the network's per-vertex features in "
                    "every point-map step (RefineConfig.feature_weight; 0: the paper's ZoomOut; 0.5 chosen on "
                    "validation, benchmarks/results/refine_ablation.md).")
+flags.DEFINE_float("self_feature_weight", None, "The self-symmetry maps' own --feature_weight "
+                   "(RefineConfig.self_feature_weight; unset: --feature_weight).")
 flags.DEFINE_float("readout_feature_weight", 0.0, "Also score the feature read-out (stage 'readout'): each raw "
                    "functional map's nearest-neighbour read-out at the network's k with the per-vertex features "
                    "beside it at this weight, no refinement (Matcher(readout_feature_weight=...)); 0: off.")
@@ -89,6 +91,8 @@ def check_flags():
     preflight.check_int("--k_refine", FLAGS.k_refine, 0, why="0 turns refinement off")
     preflight.check_int("--zoomout_step", FLAGS.zoomout_step, 1)
     preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
+    if FLAGS.self_feature_weight is not None:
+        preflight.check_float("--self_feature_weight", FLAGS.self_feature_weight, 0, why="0 is the paper's ZoomOut")
     preflight.check_float("--readout_feature_weight", FLAGS.readout_feature_weight, 0, why="0 turns it off")
     preflight.check_int("--max_pairs", FLAGS.max_pairs, 0, why="0 evaluates all pairs")
     preflight.check_int("--n_landmarks", FLAGS.n_landmarks, 0, why="0 scores every row")
@@ -151,7 +155,7 @@ def main(argv):
     from dfmjax.refine import RefineConfig
 
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step,
-                      refinement=RefineConfig(feature_weight=FLAGS.feature_weight,
+                      refinement=RefineConfig(feature_weight=FLAGS.feature_weight, self_feature_weight=FLAGS.self_feature_weight,
                                               involutive_self=FLAGS.involutive_self, symmetric=FLAGS.symmetric),
                       readout_feature_weight=FLAGS.readout_feature_weight)
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1

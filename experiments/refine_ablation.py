@@ -25,6 +25,9 @@ differences are paired. The variants are :class:`dfmjax.refine.RefineConfig` s:
   features05_step5_invself / _sym_ds / _sym_sd
                         feature-guided, with the self maps kept involutions / and the symmetric
                         maps composed from the refined direct and self maps (both orders)
+  features<w>_step5_invself  the same with the self maps kept involutions (w = 0.7, 1.0, 1.5, 2.0)
+  features05_step5_self10inv  each map kind at its own weight: the self maps at 1.0, kept
+                        involutions, the others at 0.5 (RefineConfig.self_feature_weight)
   readout<w>            no ZoomOut iteration: the raw maps' single nearest-neighbour read-out at
                         the network's k = 30, with the per-vertex features at weight w (0.25, 0.5,
                         1.0) beside the spectral embedding (RefineConfig(k_end=30, feature_weight=w))
@@ -84,6 +87,13 @@ def variants():
         "features05_step5_k150": RefineConfig(k_end=150, step=5, feature_weight=0.5),
         "features05_step5_k200": RefineConfig(k_end=200, step=5, feature_weight=0.5),
         "features05_step5_invself": RefineConfig(step=5, feature_weight=0.5, involutive_self=True),
+        "features07_step5_invself": RefineConfig(step=5, feature_weight=0.7, involutive_self=True),
+        "features10_step5_invself": RefineConfig(step=5, feature_weight=1.0, involutive_self=True),
+        "features15_step5_invself": RefineConfig(step=5, feature_weight=1.5, involutive_self=True),
+        "features20_step5_invself": RefineConfig(step=5, feature_weight=2.0, involutive_self=True),
+        # each map kind at its own weight (chosen on faust_wks_point_10k: refine_point10k_selfw.md)
+        "features05_step5_self10inv": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
+                                                   involutive_self=True),
         "features05_step5_sym_ds": RefineConfig(step=5, feature_weight=0.5, involutive_self=True,
                                                 symmetric="direct_then_self"),
         "features05_step5_sym_sd": RefineConfig(step=5, feature_weight=0.5, involutive_self=True,
@@ -221,7 +231,7 @@ def main(argv):
             samples = {s: np.asarray(farthest_point_sample(ds.mesh(n).vertices, s), np.int32)
                        for s in {all_v[v].n_samples for v in chosen} if s}
             arrays[n] = {"evecs": jax.numpy.asarray(p.evecs), "mask": p.mask, "mass": p.mass, "samples": samples}
-            if any(all_v[v].feature_weight for v in chosen):  # per-vertex [Feat1, Feat2]
+            if any(all_v[v].guided for v in chosen):  # per-vertex [Feat1, Feat2]
                 arrays[n]["features"] = matcher.vertex_features(p)
         return prepared[n]
 

@@ -135,7 +135,7 @@ def test_config_argument_selects_an_ablation_and_refuses_unknown_ones():
 
 def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     """Each experiments/configs/*.py builds a TrainConfig; the configs derived from faust_wks.py
-    differ from it only in the fields their docstrings name (steps; the split; the preset; the point loss)."""
+    differ from it only in the fields their docstrings name (steps; the split; the preset; the point loss; the functional maps' size)."""
     import dataclasses
     import glob
 
@@ -167,6 +167,8 @@ def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     point_all = loaded["faust_wks_point_10k_all.py"]
     assert (point_all.split, point_all.val_split, point_all.n_val_pairs) == ("train", "", 0)
     assert dataclasses.replace(point_all, split="fit", val_split="val", n_val_pairs=base.n_val_pairs) == point10k
+    k50 = loaded["faust_wks_point_10k_k50.py"]
+    assert k50.model.k == 50 and dataclasses.replace(k50, model=point10k.model) == point10k
 
 
 def test_evaluate_symmetric_flag_lists_exactly_the_refiners_modes():

@@ -189,5 +189,19 @@ def test_feature_guided_zoomout(blob):
     out = refine_six(maps, shapes, ["direct_ab", "self_a"], RefineConfig(k_end=K_END, feature_weight=3.0))
     assert np.mean(np.asarray(out["direct_ab"]) == blob["gt"]["direct_ab"]) > 0.99
     assert np.mean(np.asarray(out["self_a"]) == blob["gt"]["self_a"]) > 0.99
+    # the self maps' own weight: guided alone (the direct map stays plain ZoomOut's mirror), or
+    # left unguided while the direct map is guided (the self map stays the identity)
+    only_self = refine_six(maps, shapes, ["direct_ab", "self_a"],
+                           RefineConfig(k_end=K_END, feature_weight=0.0, self_feature_weight=3.0))
+    assert np.mean(np.asarray(only_self["self_a"]) == blob["gt"]["self_a"]) > 0.99
+    assert np.mean(np.asarray(only_self["direct_ab"]) == blob["gt"]["direct_ab"]) < 0.2
+    only_direct = refine_six(maps, shapes, ["direct_ab", "self_a"],
+                             RefineConfig(k_end=K_END, feature_weight=3.0, self_feature_weight=0.0))
+    assert np.mean(np.asarray(only_direct["direct_ab"]) == blob["gt"]["direct_ab"]) > 0.99
+    assert np.mean(np.asarray(only_direct["self_a"]) == np.arange(n)) > 0.99
+    assert RefineConfig(feature_weight=0.0, self_feature_weight=3.0).guided
+    assert "self_feature_weight" not in RefineConfig(feature_weight=0.5).record()  # old records keep their keys
     with pytest.raises(ValueError, match="feature_weight"):
         RefineConfig(feature_weight=0.5, bijective=True)
+    with pytest.raises(ValueError, match="self_feature_weight"):
+        RefineConfig(self_feature_weight=-1.0)
