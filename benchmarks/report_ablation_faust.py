@@ -56,6 +56,8 @@ TRAINING_ROWS = {
     "faust_wks_point_w0.3": "faust_wks_point with the point loss's weight 0.3 (faust_wks_point.py:0.3)",
     "faust_wks_point_w3.0": "faust_wks_point with the point loss's weight 3 (faust_wks_point.py:3.0)",
     "faust_wks_point_10k": "faust_wks_point_w3.0 on the paper's schedule: 10,000 steps (resumable; runs across sessions)",
+    "faust_wks_point_10k_k50": "faust_wks_point_10k with a 50 x 50 functional-map layer instead of 30 x 30 (the raw maps' "
+                               "read-out at k = 50)",
 }
 #: runs whose config is a config file with an argument, not experiments/configs/<run>.py
 CONFIG_OF = {"faust_wks_point_w0.3": "experiments/configs/faust_wks_point.py:0.3",
@@ -66,6 +68,7 @@ SCHEDULE_REFINED = ("refine_10k_step4000", "refine_10k_step5000", "refine_10k_fi
                     "refine_kpconv", "refine_point_w0.3", "refine_point", "refine_point_w3.0",
                     "refine_point10k_step4000", "refine_point10k_step6000", "refine_point10k_step7000",
                     "refine_point10k_step8000", "refine_point10k_step9000", "refine_point10k_step10000",
+                    "refine_point10k_k50_final",
                     "refine_10k_tta200")
 SCHEDULE_VARIANT = "features05_step5"
 
