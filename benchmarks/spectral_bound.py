@@ -13,7 +13,7 @@ this bound unless the read-out itself changes (feature-guided ZoomOut adds the n
 to it). The bound at k = 100 says which of issue 14's targets a k = 100 spectral read-out can
 reach at all.
 
-    python benchmarks/spectral_bound.py --k 30,100,150,200
+    python benchmarks/spectral_bound.py --k 30,50,100,150,200
     python benchmarks/spectral_bound.py --involution   # adds the ground truth's own consistency
 
 ``--involution`` measures how far the ground-truth self-symmetry is from an involution on
@@ -180,6 +180,10 @@ def main():
                    per_pair={str(k): v for k, v in per_pair.items()},
                    mean={str(k): {kind: float(np.mean([r[kind] for r in v])) for kind in KINDS}
                          for k, v in per_pair.items()})
+        if os.path.isfile(path):  # the --involution block measures the labels, not k: keep it
+            with open(path) as f:
+                old = json.load(f)
+            doc.update({key: old[key] for key in ("involution", "involution_command") if key in old})
     write_report(RES, "spectral_bound_val", doc, render(doc))
 
 
