@@ -16,7 +16,8 @@ Reads, without running anything:
   and faust_wks_10k adapted on the validation shapes without labels (``refine_10k_tta200.json``):
   the training levers after refinement;
 * ``benchmarks/results/refine_point10k_selfw.json``: the self maps' own feature weight on
-  faust_wks_point_10k's last checkpoint (:data:`PER_MAP_FILES`);
+  faust_wks_point_10k's last checkpoint, and ``refine_point10k_k50_final.json``, the 50 x 50
+  layer's last checkpoint (:data:`PER_MAP_FILES`);
 * ``benchmarks/results/consensus_val.json`` and ``consensus_point10k_val.json``
   (``experiments/consensus_ablation.py``; faust_wks and faust_wks_point_10k): every ordered
   pair of the validation split refined, then each map re-chosen from its routes through
@@ -87,6 +88,12 @@ PER_MAP_FILES = {
         "`RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0, involutive_self=True)` "
         "(`evaluate.py --feature_weight 0.5 --self_feature_weight 1.0 --involutive_self --zoomout_step 5`): "
         "each map kind at its own best weight, 1.45 / 2.62 / 2.25 on these pairs."),
+    "refine_point10k_k50_final.json": (
+        "The 50 x 50 functional-map layer after refinement", "features05_step5",
+        "Against faust_wks_point_10k (k = 30) on the same pairs: raw 2.37 / 3.35 / 2.85 against 2.94 / 3.71 / 3.33 "
+        "(-19% / -10% / -14%), refined with the chosen refinement (features05_step5_self10inv) 1.43 / 2.68 / 2.36 "
+        "against 1.45 / 2.62 / 2.25 (-1% / +2% / +5%). The larger layer is the better model for the raw maps and "
+        "not for the refined ones: the k = 30 model stays the refined row, the k = 50 model is the raw row."),
 }
 
 
