@@ -344,7 +344,8 @@ def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reprod
     readout = [(n, r) for n, r in rows.items() if r.get("direct_readout") is not None]
     if readout:
         lines += ["", "The feature read-out of the same evaluation (no refinement: each raw functional map read out "
-                  "once at k = 30 with the network's per-vertex features beside its spectral embedding, "
+                  "once at the network's k (30; 50 for the 50 x 50 layer) with its per-vertex features beside its spectral "
+                  "embedding, "
                   "`evaluate.py --readout_feature_weight`), against the raw target (direct "
                   f"{BEYOND_TARGETS['direct_raw']}):", ""]
         lines += [f"- {n}: direct {_fmt(r['direct_readout'])} ("
@@ -432,4 +433,6 @@ EXTRA_LEARNED = (
     ("Ours, WKS input, faust_wks_point_10k_all, feature-guided ZoomOut with the self maps at their own weight "
      "(w = 0.5, self maps 1.0 kept involutions, step 5: chosen on validation)",
      "faust_wks_point10k_all_fg05s5_self10inv_test380.json"),
+    ("Ours, WKS input, a 50 x 50 functional-map layer (faust_wks_point_10k_k50, trained on 000-069; chosen on "
+     "validation for the raw maps), feature-guided ZoomOut as the row above", "faust_wks_point10k_k50_fg05s5_self10inv_test380.json"),
 )
