@@ -79,22 +79,34 @@ CONSENSUS_FILES = ("consensus_val.json", "consensus_point10k_val.json")
 
 
 # Refinement ablations of one map kind at a time on a later checkpoint: file -> (heading, the
-# variant the others are compared with, what was chosen from it)
+# variant the others are compared with, what was chosen from it, and (another such file, a
+# variant) whose raw and refined maps on the same pairs the file is compared with, or None)
 PER_MAP_FILES = {
     "refine_point10k_selfw.json": (
         "The self maps' feature weight", "features05_step5",
-        "The direct maps are best at weight 0.5 and the symmetric maps do not move (2.62-2.63 up to weight 1); "
-        "the self maps gain from weight 1.0 with the involution kept (-5.4%). Chosen: "
+        "The direct maps are best at weight 0.5 and the symmetric maps do not move up to weight 1; the self maps "
+        "gain most from weight 1.0 with the involution kept. Chosen: each map kind at its own best weight, "
         "`RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0, involutive_self=True)` "
-        "(`evaluate.py --feature_weight 0.5 --self_feature_weight 1.0 --involutive_self --zoomout_step 5`): "
-        "each map kind at its own best weight, 1.45 / 2.62 / 2.25 on these pairs."),
+        "(`features05_step5_self10inv`; `evaluate.py --feature_weight 0.5 --self_feature_weight 1.0 "
+        "--involutive_self --zoomout_step 5`).", None),
     "refine_point10k_k50_final.json": (
         "The 50 x 50 functional-map layer after refinement", "features05_step5",
-        "Against faust_wks_point_10k (k = 30) on the same pairs: raw 2.37 / 3.35 / 2.85 against 2.94 / 3.71 / 3.33 "
-        "(-19% / -10% / -14%), refined with the chosen refinement (features05_step5_self10inv) 1.43 / 2.68 / 2.36 "
-        "against 1.45 / 2.62 / 2.25 (-1% / +2% / +5%). The larger layer is the better model for the raw maps and "
-        "not for the refined ones: the k = 30 model stays the refined row, the k = 50 model is the raw row."),
+        "The larger layer is the better model for the raw maps and not for the refined ones: the k = 30 model "
+        "stays the refined row, the k = 50 model is the raw row.",
+        ("refine_point10k_selfw.json", "features05_step5_self10inv")),
 }
+
+
+def _compare_line(rs, fname, other, variant, trip, rel):
+    """One sentence: ``rs``'s raw maps and ``variant`` against those of the committed refine
+    ablation ``other`` (its checkpoint on the same pairs: the records must name the same pairs)."""
+    ro = json.load(open(os.path.join(RES, other)))
+    pairs = lambda f: sorted(os.listdir(os.path.join(RES, f + ".records")))  # noqa: E731
+    if pairs(fname) != pairs(other):
+        raise SystemExit(f"error: {fname} and {other} were not run on the same pairs")
+    a, b = rs["rows"][variant], ro["rows"][variant]
+    return (f"Against `{ro['checkpoint']}` on the same pairs (`{other}`): raw {trip(rs['raw'])} against "
+            f"{trip(ro['raw'])} ({rel(rs['raw'], ro['raw'])}), {variant} {trip(a)} against {trip(b)} ({rel(a, b)}).")
 
 
 def _refine_table(ra, title, base_v, base_label, row, rel, trip):
@@ -193,11 +205,13 @@ def main():
         lines += ["", "Records: `<name>.json.records/` beside each of " +
                   ", ".join(f"`{n}.json`" for n, _ in sched) + " (made by `experiments/refine_ablation.py`, "
                   "commands in the JSON)."]
-    for fname, (title, base_v, note) in PER_MAP_FILES.items():
+    for fname, (title, base_v, note, compare) in PER_MAP_FILES.items():
         q = os.path.join(RES, fname)
         if not os.path.isfile(q):
             continue
         rs = json.load(open(q))
+        if compare and os.path.isfile(os.path.join(RES, compare[0])):
+            note = _compare_line(rs, fname, *compare, trip, rel) + " " + note
         doc.setdefault("per_map", []).append({"source": fname, "checkpoint": rs["checkpoint"], "rows": rs["rows"],
                                               "raw": rs["raw"], "command": rs["command"], "note": note})
         lines += _refine_table(rs, title, base_v, base_v, row, rel, trip)

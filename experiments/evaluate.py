@@ -155,7 +155,8 @@ def main(argv):
     from dfmjax.refine import RefineConfig
 
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step,
-                      refinement=RefineConfig(feature_weight=FLAGS.feature_weight, self_feature_weight=FLAGS.self_feature_weight,
+                      refinement=RefineConfig(feature_weight=FLAGS.feature_weight,
+                                              self_feature_weight=FLAGS.self_feature_weight,
                                               involutive_self=FLAGS.involutive_self, symmetric=FLAGS.symmetric),
                       readout_feature_weight=FLAGS.readout_feature_weight)
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
