@@ -17,7 +17,10 @@ Reads, without running anything:
   the training levers after refinement;
 * ``benchmarks/results/refine_point10k_selfw.json``: the self maps' own feature weight on
   faust_wks_point_10k's last checkpoint, and ``refine_point10k_k50_final.json``, the 50 x 50
-  layer's last checkpoint (:data:`PER_MAP_FILES`);
+  layer's last checkpoint, ``refine_point10k_k50_from.json`` (that layer refined from its
+  leading block), ``refine_point10k_pair.json`` and ``refine_point10k_k50_pair.json`` (the
+  pair's own consensus), ``refine_point10k_ens_k50.json`` (the two models as an ensemble)
+  (:data:`PER_MAP_FILES`);
 * ``benchmarks/results/consensus_val.json`` and ``consensus_point10k_val.json``
   (``experiments/consensus_ablation.py``; faust_wks and faust_wks_point_10k): every ordered
   pair of the validation split refined, then each map re-chosen from its routes through
@@ -94,6 +97,29 @@ PER_MAP_FILES = {
         "The larger layer is the better model for the raw maps and not for the refined ones: the k = 30 model "
         "stays the refined row, the k = 50 model is the raw row.",
         ("refine_point10k_selfw.json", "features05_step5_self10inv")),
+    "refine_point10k_k50_from.json": (
+        "The 50 x 50 layer refined from its leading k x k block", "features05_step5_self10inv",
+        "Where ZoomOut starts does not matter once the features guide it (`RefineConfig.k_start`): the refined "
+        "maps of the k = 50 model are set by its features, not by the size of its functional maps. Not kept.",
+        None),
+    "refine_point10k_pair.json": (
+        "The pair's own consensus", "features05_step5_self10inv",
+        "After refinement each symmetric map is re-chosen, vertex by vertex, as the medoid of itself and its two "
+        "routes through the pair's direct and self maps (`RefineConfig.pair_consensus`; no other shape is read): "
+        "better on every one of these pairs. The same for the direct maps makes them worse, outvoted by two "
+        "routes through the worse symmetric maps. Chosen: `pair_consensus=(\"symmetric\",)` on top of "
+        "`features05_step5_self10inv` (`evaluate.py ... --pair_consensus symmetric`).", None),
+    "refine_point10k_k50_pair.json": (
+        "The pair's own consensus on the 50 x 50 layer", "features05_step5_self10inv",
+        "The consensus helps the k = 50 model's symmetric maps less than the k = 30 model's (presumably because its self maps, "
+        "through which the routes go, are worse); it stays the raw row.",
+        ("refine_point10k_selfw.json", "features05_step5_self10inv")),
+    "refine_point10k_ens_k50.json": (
+        "Both models at once (the k = 30 and k = 50 networks' mean maps, both networks' features)",
+        "features05_step5_self10inv",
+        "An ensemble of the two fit-split models (`refine_ablation.py --ensemble_with`) is within about 1% of "
+        "the k = 30 model alone, and its consensus symmetric maps are worse: not kept (it would also double "
+        "the cost of a match).", ("refine_point10k_selfw.json", "features05_step5_self10inv")),
 }
 
 

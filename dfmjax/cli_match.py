@@ -54,6 +54,12 @@ def define_flags() -> None:
     flags.DEFINE_float("feature_weight", 0.0, "Feature-guided ZoomOut: weight of the network's per-vertex features "
                        "in every point-map step (0: the paper's ZoomOut; 0.5 with --refine_step 5: chosen on "
                        "validation, 1.66 / 2.88 / 2.59 on FAUST_r's 380 test pairs against 1.90 / 3.03 / 2.62).")
+    flags.DEFINE_float("self_feature_weight", None, "The self-symmetry maps' own --feature_weight "
+                       "(RefineConfig.self_feature_weight; unset: --feature_weight; 1.0 for faust_wks_point).")
+    flags.DEFINE_bool("involutive_self", False, "Keep the self-symmetry maps involutions while refining them "
+                      "(RefineConfig.involutive_self).")
+    flags.DEFINE_list("pair_consensus", [], "Map kinds (direct, symmetric) re-chosen after refinement as the "
+                      "medoid of the routes the pair's own maps give (RefineConfig.pair_consensus); empty: off.")
     flags.DEFINE_integer("up_axis", 1, "Vertical axis of the meshes, for the figure (0 = x, 1 = y, 2 = z; FAUST_r: 1).")
     flags.DEFINE_bool("ply", True, "Also write the colour transfer as coloured PLY meshes.")
 
@@ -147,6 +153,9 @@ def main(argv) -> None:
     preflight.check_int("--refine_step", FLAGS.refine_step, 1)
     preflight.check_int("--up_axis", FLAGS.up_axis, 0, 2, why="0 = x, 1 = y, 2 = z")
     preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
+    if FLAGS.self_feature_weight is not None:
+        preflight.check_float("--self_feature_weight", FLAGS.self_feature_weight, 0, why="0 is the paper's ZoomOut")
+    pair_consensus = preflight.check_pair_consensus("--pair_consensus", FLAGS.pair_consensus)
     preflight.check_output_dir(FLAGS.out_dir, "--out_dir")
     # 2. the meshes, then the checkpoint against its config, then the meshes against the model
     from dfmjax.mesh import load_mesh
@@ -177,7 +186,9 @@ def main(argv) -> None:
 
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine,
                       refinement=RefineConfig(n_samples=FLAGS.refine_samples, step=FLAGS.refine_step,
-                                              feature_weight=FLAGS.feature_weight))
+                                              feature_weight=FLAGS.feature_weight,
+                                              self_feature_weight=FLAGS.self_feature_weight,
+                                              involutive_self=FLAGS.involutive_self, pair_consensus=pair_consensus))
     r = matcher.match(a, b)
     out = write_outputs(a, b, r, FLAGS.out_dir, (sa, sb), up_axis=FLAGS.up_axis, ply=FLAGS.ply)
     extra = f" and {len(out['ply'])} coloured PLY meshes" if out["ply"] else ""

@@ -15,7 +15,8 @@ Vertex ``x`` then goes to the **medoid** of its candidates on the target (the ca
 whose summed Euclidean distance to the others is least), which keeps the map where most
 routes agree and overrides it where it is an outlier. This is a transductive refinement:
 it reads every other map of the collection (never ground truth), so a figure made with it
-is a collection figure, not a per-pair one. Pure numpy; not differentiated.
+is a collection figure, not a per-pair one. Not differentiated; :func:`medoid_rows` is the
+jit-able kernel that :mod:`dfmjax.refine` also uses within one pair.
 
 Point maps follow :func:`dfmjax.metrics.landmark_errors`: ``p2p_ab`` is ``(n_a,) int``,
 vertex ``i`` of ``a`` goes to vertex ``p2p_ab[i]`` of ``b``.
@@ -29,12 +30,34 @@ import numpy as np
 
 Pair = Tuple[str, str]
 
-__all__ = ["medoid_map", "consensus_candidates", "consensus_maps"]
+__all__ = ["medoid_rows", "medoid_map", "consensus_candidates", "consensus_maps"]
+
+
+def medoid_rows(candidates, xyz_tgt):
+    """Per source vertex, the candidate nearest (summed Euclidean distance) to the others.
+
+    The kernel of :func:`medoid_map`, in ``jax.numpy`` so that it also runs inside a jitted
+    refinement (:class:`dfmjax.refine.RefineConfig` ``pair_consensus``).
+
+    Args:
+      candidates: ``(C, b) int``: ``C`` point maps of the same ``b`` source vertices into the
+        target; row 0 wins ties.
+      xyz_tgt: ``(m, 3)`` target vertex positions.
+
+    Returns:
+      ``(b,) int32`` point map into the target.
+    """
+    import jax.numpy as jnp
+
+    P = jnp.asarray(candidates, jnp.int32)
+    pos = jnp.asarray(xyz_tgt, jnp.float32)[P]  # (C, b, 3)
+    cost = jnp.sqrt(((pos[:, None] - pos[None, :]) ** 2).sum(-1)).sum(axis=1)  # (C, b)
+    return jnp.take_along_axis(P, jnp.argmin(cost, axis=0)[None], axis=0)[0]
 
 
 def medoid_map(candidates: np.ndarray, xyz_tgt: np.ndarray, chunk: int = 2048) -> np.ndarray:
     """Per source vertex, the candidate target vertex nearest (summed Euclidean distance) to
-    the other candidates.
+    the other candidates (:func:`medoid_rows` over blocks of source vertices).
 
     Args:
       candidates: ``(C, n) int``: ``C`` point maps from the same ``n`` source vertices into
@@ -48,13 +71,10 @@ def medoid_map(candidates: np.ndarray, xyz_tgt: np.ndarray, chunk: int = 2048) -
     P = np.asarray(candidates, dtype=np.int64)
     if P.ndim != 2 or P.shape[0] < 1:
         raise ValueError(f"candidates must be (C, n) with C >= 1, got shape {P.shape}")
-    X = np.asarray(xyz_tgt, dtype=np.float64)
+    X = np.asarray(xyz_tgt, dtype=np.float32)
     out = np.empty(P.shape[1], np.int64)
     for s in range(0, P.shape[1], chunk):
-        blk = P[:, s:s + chunk]  # (C, b)
-        pos = X[blk]  # (C, b, 3)
-        cost = np.linalg.norm(pos[:, None] - pos[None, :], axis=-1).sum(axis=1)  # (C, b)
-        out[s:s + chunk] = blk[np.argmin(cost, axis=0), np.arange(blk.shape[1])]
+        out[s:s + chunk] = np.asarray(medoid_rows(P[:, s:s + chunk], X))
     return out
 
 

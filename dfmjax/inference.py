@@ -52,6 +52,7 @@ class PreparedShape(NamedTuple):
     mass: np.ndarray  # (N_pad,) float32 lumped vertex areas of the unit-area shape, 0 on padding
     samples: Optional[np.ndarray] = None  # (s,) int32 farthest-point samples (sub-sampled ZoomOut only)
     vertex_to_point: Optional[np.ndarray] = None  # (N_pad,) int32 each vertex's feature point (0 on padding)
+    xyz: Optional[np.ndarray] = None  # (N_pad, 3) float32 vertex positions, 0 on padding (pair consensus)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,8 +171,10 @@ class Matcher:
             samples = np.resize(fps, self.refinement.n_samples).astype(np.int32)
         v2p = np.zeros(n_pad, np.int32)  # KPConv's features live on sub-sampled points, DiffusionNet's on vertices
         v2p[: mesh.n_vertices] = inputs["vertex_to_point"]
+        xyz = np.zeros((n_pad, 3), np.float32)
+        xyz[: mesh.n_vertices] = mesh.vertices
         return PreparedShape(mesh.name, mesh.n_vertices, record, evecs, basis.evals.astype(np.float32), mask, mass,
-                             samples, v2p)
+                             samples, v2p, xyz)
 
     def descriptors(self, shape: PreparedShape):
         """Spectral descriptors ``(F̂1, F̂2)``, each ``(k, D)``, of a prepared shape."""
@@ -199,7 +202,7 @@ class Matcher:
             k, lam, rcfg = self.model.k, self.model.lam, self.refinement
 
             def fn(desc_a, desc_b, evals_a, evals_b, evecs_a, evecs_b, mask_a, mask_b, mass_a, mass_b, samp_a, samp_b,
-                   feats_a=None, feats_b=None):
+                   feats_a=None, feats_b=None, xyz_a=None, xyz_b=None):
                 maps = six_fmaps(desc_a[0], desc_a[1], desc_b[0], desc_b[1], evals_a[:k], evals_b[:k], lam)
                 ev = {"a": (evecs_a, mask_a, mass_a), "b": (evecs_b, mask_b, mass_b)}
                 raw = {}
@@ -209,9 +212,9 @@ class Matcher:
                     raw[name] = p2p_from_fmap(getattr(maps, field), ev[src][0], ev[tgt][0], mask_a=ev[src][1])
                 refined, refined_ok, readout = {}, {}, {}
                 shapes = {"a": {"evecs": evecs_a, "mask": mask_a, "mass": mass_a, "samples": samp_a,
-                                "features": feats_a},
+                                "features": feats_a, "xyz": xyz_a},
                           "b": {"evecs": evecs_b, "mask": mask_b, "mass": mass_b, "samples": samp_b,
-                                "features": feats_b}}
+                                "features": feats_b, "xyz": xyz_b}}
                 if refine:
                     refined, C_end = refine_six(maps, shapes, which, rcfg, return_fmaps=True)
                     refined_ok = {name: jnp.isfinite(C).all() for name, C in C_end.items()}
@@ -240,7 +243,7 @@ class Matcher:
                      self.vertex_features(b) if feats_b is None else feats_b)
         maps, raw, (refined, refined_ok), readout = self._pair_fn(which, refine)(
             desc_a, desc_b, a.evals, b.evals, a.evecs, b.evecs, a.mask, b.mask, a.mass, b.mass, a.samples, b.samples,
-            *feats
+            *feats, **({"xyz_a": a.xyz, "xyz_b": b.xyz} if refine and self.refinement.pair_consensus else {})
         )
         _check_finite(a.name, b.name, maps, refined_ok)
         n_of = {"a": a.n, "b": b.n}

@@ -65,6 +65,17 @@ def check_float(flag: str, value, lo: Optional[float] = None, hi: Optional[float
     check_int(flag, value, lo, hi, why)
 
 
+def check_pair_consensus(flag: str, kinds, symmetric: str = "zoomout") -> tuple:
+    """A ``--pair_consensus`` list of map kinds as :class:`dfmjax.refine.RefineConfig` takes it
+    (a tuple without repeats); anything but ``direct`` / ``symmetric``, or a consensus with
+    composed symmetric maps, is refused."""
+    kinds = tuple(dict.fromkeys(kinds or ()))
+    if any(k not in ("direct", "symmetric") for k in kinds) or (kinds and symmetric != "zoomout"):
+        raise problem(f"bad value {','.join(kinds)!r}", flag,
+                      "list map kinds among direct, symmetric (with the symmetric maps refined by ZoomOut)")
+    return kinds
+
+
 # ---- output locations ----------------------------------------------------------------------
 def _existing_ancestor(path: str) -> str:
     p = path

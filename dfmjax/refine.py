@@ -19,6 +19,18 @@ an index into y) under a :class:`RefineConfig`:
 * ``bijective``: each map refined together with its inverse
   (:func:`dfmjax.zoomout.zoomout_bijective`: direct_ab with direct_ba, symmetric_ab with
   symmetric_ba, a self map with itself), every point map chosen with both in view.
+* ``k_start``: ZoomOut starts from the top-left ``k_start x k_start`` block of each network
+  map instead of the whole map (a network with a larger layer, e.g. 50 x 50, refined from
+  the size the refinement was tuned at);
+* ``pair_consensus``: after ZoomOut, the maps of the named kinds re-chosen vertex by vertex
+  as the medoid of the routes the pair's own maps give (symmetric ``a -> b``: itself,
+  ``self_b o direct_ab`` and ``direct_ab o self_a``; direct: itself, ``self_b o symmetric_ab``
+  and ``symmetric_ab o self_a``; :func:`dfmjax.consensus.medoid_map` on the target's vertex
+  positions, which ``shapes`` must then carry as ``xyz``). It reads nothing outside the pair,
+  unlike the collection consensus of :mod:`dfmjax.consensus`. On the validation split it
+  helps the symmetric maps, whose routes through the better direct maps outvote their own
+  errors, and harms the direct maps, outvoted by two routes through the worse symmetric ones
+  (``refine_point10k_pair.md``);
 * ``feature_weight``: feature-guided ZoomOut (:func:`dfmjax.zoomout.zoomout` with
   guides): every point-map step also compares the network's per-vertex features
   ``[Feat1, Feat2]`` of the two shapes, in the pairing the map's functional map was solved
@@ -35,7 +47,7 @@ Which of these helps is measured on the validation split by
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, Mapping, Optional, Sequence
+from typing import Dict, Mapping, Optional, Sequence, Tuple
 
 import jax.numpy as jnp
 from jax import lax
@@ -74,6 +86,10 @@ class RefineConfig:
       feature_weight: weight of the per-vertex features in ZoomOut's point-map steps (0:
         plain ZoomOut; > 0 needs ``features`` in :func:`refine_six`'s shapes).
       self_feature_weight: the same weight for the self maps only (``None``: ``feature_weight``).
+      k_start: start ZoomOut from each map's leading ``k_start x k_start`` block (``None``:
+        the whole network map; must not exceed the network's ``k``).
+      pair_consensus: the map kinds (``"direct"``, ``"symmetric"``) re-chosen as the medoid of
+        the pair's routes (see the module docstring; with ``symmetric="zoomout"`` only).
     """
 
     k_end: int = 100
@@ -84,6 +100,8 @@ class RefineConfig:
     bijective: bool = False
     feature_weight: float = 0.0
     self_feature_weight: Optional[float] = None
+    k_start: Optional[int] = None
+    pair_consensus: Tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.symmetric not in SYMMETRIC_MODES:
@@ -96,6 +114,13 @@ class RefineConfig:
             raise ValueError(f"feature_weight must be >= 0 and is not for bijective refinement, got {self}")
         if self.self_feature_weight is not None and (self.self_feature_weight < 0 or self.bijective):
             raise ValueError(f"self_feature_weight must be >= 0 and is not for bijective refinement, got {self}")
+        if self.k_start is not None and not 1 <= self.k_start <= self.k_end:
+            raise ValueError(f"k_start must be in [1, k_end], got {self}")
+        if not set(self.pair_consensus) <= {"direct", "symmetric"} or isinstance(self.pair_consensus, str):
+            raise ValueError(f"pair_consensus names map kinds among ('direct', 'symmetric'), got {self}")
+        if self.pair_consensus and self.symmetric != "zoomout":
+            raise ValueError(f"pair_consensus re-chooses ZoomOut's symmetric maps; not with symmetric="
+                             f"{self.symmetric!r}")
 
     def weight_of(self, name: str) -> float:
         """The feature weight of point map ``name`` (a key of :data:`P2P_SPEC`)."""
@@ -109,14 +134,20 @@ class RefineConfig:
         return bool(self.feature_weight or self.self_feature_weight)
 
     def record(self) -> Dict:
-        """The settings as result records store them: ``feature_weight`` and
-        ``self_feature_weight`` only when set, so that records written before the fields
-        existed keep matching their settings."""
+        """The settings as result records store them: ``feature_weight``,
+        ``self_feature_weight``, ``k_start`` and ``pair_consensus`` only when set, so that records written before
+        the fields existed keep matching their settings."""
         d = dataclasses.asdict(self)
         if not d["feature_weight"]:
             del d["feature_weight"]
         if d["self_feature_weight"] is None:
             del d["self_feature_weight"]
+        if d["k_start"] is None:
+            del d["k_start"]
+        if d["pair_consensus"]:
+            d["pair_consensus"] = list(d["pair_consensus"])  # as JSON gives it back
+        else:
+            del d["pair_consensus"]
         return d
 
 
@@ -144,7 +175,10 @@ def _needs(which: Sequence[str], cfg: RefineConfig):
     """The point maps to refine by ZoomOut for ``which`` (compositions need their parts)."""
     need = []
     for name in which:
-        if name.startswith("symmetric") and cfg.symmetric != "zoomout":
+        if name.split("_")[0] in cfg.pair_consensus:
+            x, y = name[-2], name[-1]
+            need += [f"direct_{x}{y}", f"symmetric_{x}{y}", f"self_{x}", f"self_{y}"]
+        elif name.startswith("symmetric") and cfg.symmetric != "zoomout":
             x, y = name[-2], name[-1]
             need += [f"direct_{x}{y}", f"self_{y}" if cfg.symmetric == "direct_then_self" else f"self_{x}"]
         else:
@@ -157,16 +191,25 @@ def _run_zoomout(name: str, maps: SixMaps, shapes, cfg: RefineConfig, kw) -> Dic
     run produced (a bijective run on two shapes gives the ``_ab`` and ``_ba`` maps at once)."""
     field, src, tgt = P2P_SPEC[name]
     s, t = shapes[src], shapes[tgt]
+
+    def start(f):  # the network map ZoomOut starts from, cut to k_start when set
+        C = getattr(maps, f)
+        if cfg.k_start is None:
+            return C
+        if cfg.k_start > C.shape[0]:
+            raise ValueError(f"k_start={cfg.k_start} exceeds the network's {C.shape[0]} x {C.shape[1]} maps")
+        return C[:cfg.k_start, :cfg.k_start]
+
     if cfg.bijective:
         kind = name.split("_")[0]
         if kind == "self":  # a self map and its inverse are the same map
-            C = getattr(maps, field)
+            C = start(field)
             C_ab, _, p2p, _ = zoomout_bijective(C, C, s["evecs"], s["evecs"], s["mass"], s["mass"], k_end=cfg.k_end,
                                                 step=cfg.step, mask_a=s["mask"], mask_b=s["mask"], **kw)
             return {name: (C_ab, p2p)}
         a, b = shapes["a"], shapes["b"]  # from C_mn (a -> b) and C_nm (b -> a)
         C_ab, C_ba, p2p_ba, p2p_ab = zoomout_bijective(
-            getattr(maps, f"{kind}_mn"), getattr(maps, f"{kind}_nm"), a["evecs"], b["evecs"], a["mass"], b["mass"],
+            start(f"{kind}_mn"), start(f"{kind}_nm"), a["evecs"], b["evecs"], a["mass"], b["mass"],
             k_end=cfg.k_end, step=cfg.step, mask_a=a["mask"], mask_b=b["mask"], **kw)
         return {f"{kind}_ab": (C_ba, p2p_ab), f"{kind}_ba": (C_ab, p2p_ba)}
     if cfg.n_samples:
@@ -182,8 +225,26 @@ def _run_zoomout(name: str, maps: SixMaps, shapes, cfg: RefineConfig, kw) -> Dic
             g_t = jnp.concatenate([g_t[:, half:], g_t[:, :half]], axis=1)
         kw_s.update(guide_a=g_s, guide_b=g_t)
     involutive = cfg.involutive_self and name.startswith("self")
-    return {name: zoomout(getattr(maps, field), s["evecs"], t["evecs"], k_end=cfg.k_end, step=cfg.step,
+    return {name: zoomout(start(field), s["evecs"], t["evecs"], k_end=cfg.k_end, step=cfg.step,
                           involutive=involutive, **kw_s, **kw)}
+
+
+def _pair_consensus(out: Dict, which: Sequence[str], shapes, kinds: Sequence[str]) -> Dict:
+    """The maps of ``which`` of the given kinds re-chosen as medoids of the pair's routes
+    (``RefineConfig.pair_consensus``); ``out`` holds every map they need, ZoomOut's."""
+    from dfmjax.consensus import medoid_rows
+
+    new = dict(out)
+    for name in which:
+        if name.split("_")[0] not in kinds:
+            continue
+        kind, x, y = name.split("_")[0], name[-2], name[-1]
+        other = out[f"{'symmetric' if kind == 'direct' else 'direct'}_{x}{y}"]
+        if shapes[y].get("xyz") is None:
+            raise ValueError("pair_consensus needs the shapes' vertex positions (shapes[...]['xyz'])")
+        cands = jnp.stack([out[name], out[f"self_{y}"][other], other[out[f"self_{x}"]]])
+        new[name] = medoid_rows(cands, shapes[y]["xyz"])
+    return new
 
 
 def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], which: Sequence[str],
@@ -196,6 +257,7 @@ def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], w
       shapes: ``{"a": {...}, "b": {...}}``, each with ``evecs (n_pad, K)`` (``K >= k_end``),
         ``mask (n_pad,)`` (1 real vertex, 0 padding), ``mass (n_pad,)`` vertex areas and,
         when ``cfg.n_samples``, ``samples (s,) int32`` vertex indices; when
+        ``cfg.pair_consensus``, ``xyz (n_pad, 3)`` vertex positions; when
         ``cfg.feature_weight``, ``features (n_pad, 2 D)``, the shape's per-vertex
         ``[Feat1, Feat2]`` (:func:`dfmjax.model.shape_features`, concatenated).
       which: point-map names (keys of :data:`P2P_SPEC`).
@@ -214,7 +276,7 @@ def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], w
 
     def key(name):  # involutive matters for self maps only, so direct maps are shared across it
         return (name, cfg.k_end, cfg.step, cfg.involutive_self and name.startswith("self"), cfg.n_samples,
-                cfg.bijective, cfg.weight_of(name))
+                cfg.bijective, cfg.weight_of(name), cfg.k_start)
 
     needed = _needs(which, cfg)
     for name in needed:
@@ -231,5 +293,7 @@ def refine_six(maps: SixMaps, shapes: Mapping[str, Mapping[str, jnp.ndarray]], w
                 out[name] = out[f"self_{y}"][direct]  # mirror of the image
             else:
                 out[name] = direct[out[f"self_{x}"]]  # image of the mirror
+    if cfg.pair_consensus:
+        out = _pair_consensus(out, which, shapes, cfg.pair_consensus)
     p2p = {name: out[name] for name in which}
     return (p2p, fmaps) if return_fmaps else p2p

@@ -435,4 +435,7 @@ EXTRA_LEARNED = (
      "faust_wks_point10k_all_fg05s5_self10inv_test380.json"),
     ("Ours, WKS input, a 50 x 50 functional-map layer (faust_wks_point_10k_k50, trained on 000-069; chosen on "
      "validation for the raw maps), feature-guided ZoomOut as the row above", "faust_wks_point10k_k50_fg05s5_self10inv_test380.json"),
+    ("Ours, WKS input, faust_wks_point_10k_all refined as two rows above, then each symmetric map re-chosen as the "
+     "medoid of its routes through the pair's direct and self maps (pair consensus: chosen on validation)",
+     "faust_wks_point10k_all_fg05s5_self10inv_sympair_test380.json"),
 )

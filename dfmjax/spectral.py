@@ -22,6 +22,7 @@ __all__ = [
     "cotangent_laplacian",
     "lumped_mass",
     "laplacian_basis",
+    "arpack_start",
     "fmap_from_landmarks",
 ]
 
@@ -93,6 +94,13 @@ def lumped_mass(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return vertex_areas(vertices, faces)
 
 
+def arpack_start(n: int) -> np.ndarray:
+    """A fixed ``(n,) float64`` start vector for ARPACK (its default is random), so that a
+    mesh gets the same eigenbasis on every run, down to the rotation of a near-degenerate
+    cluster of eigenfunctions. Not a constant vector: that is the null eigenvector itself."""
+    return np.random.default_rng(0).standard_normal(int(n))
+
+
 def _compute_basis(vertices: np.ndarray, faces: np.ndarray, k: int) -> dict:
     # One BLAS thread: ARPACK's many small dense steps thrash when BLAS threads
     # compete with other processes (7x slower for k=128 on a loaded 2-core machine).
@@ -115,7 +123,8 @@ def _compute_basis_impl(vertices: np.ndarray, faces: np.ndarray, k: int) -> dict
         # extra eigenpairs guard against ARPACK dropping one of a degenerate cluster
         # at the boundary (seen on exactly symmetric meshes); they are cut below.
         k_solve = min(n - 2, k + max(4, k // 10))
-        evals, evecs = sla.eigsh(W, k=k_solve, M=M, sigma=-1e-2 * max(1.0, 1.0 / mass.sum()), which="LM", tol=1e-10)
+        evals, evecs = sla.eigsh(W, k=k_solve, M=M, sigma=-1e-2 * max(1.0, 1.0 / mass.sum()), which="LM", tol=1e-10,
+                                 v0=arpack_start(n))
     order = np.argsort(evals)[:k]
     evals, evecs = evals[order], evecs[:, order]
     # Clamp round-off negatives; M-orthonormalise (eigsh already is, up to round-off).
@@ -153,7 +162,7 @@ def laplacian_basis(mesh: Mesh, k: int, use_cache: bool = True, exact_k: bool = 
     """
     kc = int(k) if exact_k else min(canonical_k(k), mesh.n_vertices - 1)
     kc = max(kc, int(k))
-    key = content_key(mesh.vertices, mesh.faces, k=kc, v=2)
+    key = content_key(mesh.vertices, mesh.faces, k=kc, v=3)  # v3: fixed ARPACK start
     out = cached_arrays("basis", key, lambda: _compute_basis(mesh.vertices, mesh.faces, kc), use_cache)
     return Basis(out["evals"], out["evecs"], out["mass"]).truncate(int(k))
 

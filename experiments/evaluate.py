@@ -60,6 +60,9 @@ flags.DEFINE_bool("involutive_self", False, "Keep the self-symmetry maps involut
 flags.DEFINE_enum("symmetric", "zoomout", ["zoomout", "direct_then_self", "self_then_direct"],
                   "The symmetric maps: refined on their own (zoomout, the paper) or composed from the refined "
                   "direct and self-symmetry maps (RefineConfig.symmetric).")
+flags.DEFINE_list("pair_consensus", [], "Map kinds (direct, symmetric) re-chosen after refinement, vertex by vertex, "
+                  "as the medoid of the routes the pair's own maps give (RefineConfig.pair_consensus; symmetric "
+                  "chosen on validation, benchmarks/results/refine_point10k_pair.md); empty: off.")
 flags.DEFINE_integer("max_pairs", 0, "Evaluate only the first N pairs (0: all).")
 flags.DEFINE_integer("n_landmarks", 0, "Score only this many fixed template rows (dfmjax.datasets.landmark_subset, "
                      "seed 0) on truncated exact geodesic rows, the setting of training's validation: cheap, "
@@ -93,6 +96,7 @@ def check_flags():
     preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
     if FLAGS.self_feature_weight is not None:
         preflight.check_float("--self_feature_weight", FLAGS.self_feature_weight, 0, why="0 is the paper's ZoomOut")
+    preflight.check_pair_consensus("--pair_consensus", FLAGS.pair_consensus, FLAGS.symmetric)
     preflight.check_float("--readout_feature_weight", FLAGS.readout_feature_weight, 0, why="0 turns it off")
     preflight.check_int("--max_pairs", FLAGS.max_pairs, 0, why="0 evaluates all pairs")
     preflight.check_int("--n_landmarks", FLAGS.n_landmarks, 0, why="0 scores every row")
@@ -157,7 +161,8 @@ def main(argv):
     matcher = Matcher(cfg.model, params, k_refine=FLAGS.k_refine, zoomout_step=FLAGS.zoomout_step,
                       refinement=RefineConfig(feature_weight=FLAGS.feature_weight,
                                               self_feature_weight=FLAGS.self_feature_weight,
-                                              involutive_self=FLAGS.involutive_self, symmetric=FLAGS.symmetric),
+                                              involutive_self=FLAGS.involutive_self, symmetric=FLAGS.symmetric,
+                                              pair_consensus=tuple(dict.fromkeys(FLAGS.pair_consensus))),
                       readout_feature_weight=FLAGS.readout_feature_weight)
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
     records = FLAGS.out + ".partial"  # per-pair records: a rerun after an interruption resumes from them
@@ -180,6 +185,7 @@ def main(argv):
     res["pairs"] = FLAGS.pairs
     res["n_landmarks"] = FLAGS.n_landmarks or None  # None: every template row
     res["command"] = " ".join(sys.argv)
+    res["refinement"] = matcher.refinement.record() if FLAGS.k_refine else None  # the zoomout stage's settings
     pngs = write_results(res, FLAGS.out, os.path.basename(ds.root), written)
     PairRecords(records, "").remove()
     for stage in ("raw", "readout", "zoomout"):

@@ -28,6 +28,12 @@ differences are paired. The variants are :class:`dfmjax.refine.RefineConfig` s:
   features<w>_step5_invself  the same with the self maps kept involutions (w = 0.7, 1.0, 1.5, 2.0)
   features05_step5_self10inv  each map kind at its own weight: the self maps at 1.0, kept
                         involutions, the others at 0.5 (RefineConfig.self_feature_weight)
+  features05_step5_self10inv_from<k>  the same, started from each network map's leading
+                        k x k block (k = 20, 30, 40; RefineConfig.k_start): for a network with a
+                        larger layer (faust_wks_point_10k_k50)
+  features05_step5_self10inv_sympair / _pair  the same, the symmetric maps / the direct and
+                        symmetric maps then re-chosen as medoids of the pair's own routes
+                        (RefineConfig.pair_consensus)
   readout<w>            no ZoomOut iteration: the raw maps' single nearest-neighbour read-out at
                         the network's k = 30, with the per-vertex features at weight w (0.25, 0.5,
                         1.0) beside the spectral embedding (RefineConfig(k_end=30, feature_weight=w))
@@ -58,6 +64,9 @@ flags.DEFINE_integer("n_pairs", 20, "Ordered pairs drawn from the split (fixed s
 flags.DEFINE_integer("n_landmarks", 500, "Template rows scored (0: all).")
 flags.DEFINE_list("variants", None, "Variants to run (default: DEFAULT_VARIANTS).")
 flags.DEFINE_string("out", None, "Output JSON. Required.")
+flags.DEFINE_string("ensemble_with", None, "A second checkpoint: every variant then refines the two networks' "
+                    "mean functional maps (cut to the smaller k) with both networks' per-vertex features as guides "
+                    "(the raw errors stay the first network's).")
 flags.DEFINE_bool("from_records", False, "Only re-render the JSON/Markdown from the records in <out>.records/.")
 flags.DEFINE_integer("seed", 0, "Seed of the pair draw.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
@@ -94,6 +103,15 @@ def variants():
         # each map kind at its own weight (chosen on faust_wks_point_10k: refine_point10k_selfw.md)
         "features05_step5_self10inv": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
                                                    involutive_self=True),
+        **{f"features05_step5_self10inv_from{k}": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
+                                                               involutive_self=True, k_start=k)
+           for k in (20, 30, 40)},
+        # the symmetric maps (and the direct maps) re-chosen as medoids of the pair's own routes
+        "features05_step5_self10inv_sympair": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
+                                                           involutive_self=True, pair_consensus=("symmetric",)),
+        "features05_step5_self10inv_pair": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
+                                                        involutive_self=True,
+                                                        pair_consensus=("direct", "symmetric")),
         "features05_step5_sym_ds": RefineConfig(step=5, feature_weight=0.5, involutive_self=True,
                                                 symmetric="direct_then_self"),
         "features05_step5_sym_sd": RefineConfig(step=5, feature_weight=0.5, involutive_self=True,
@@ -137,7 +155,10 @@ def render(records, meta, out):
     atomic_write_text(out, json.dumps(js, indent=2))
     lines = [f"# Refinement ablation ({meta['split']} split, {len(records)} pairs, {meta['n_landmarks']} "
              f"landmark rows, x100)", "",
-             f"Checkpoint `{meta['checkpoint']}`. Raw maps: direct {js['raw']['direct']:.2f}, symmetric "
+             f"Checkpoint `{meta['checkpoint']}`"
+             + (f", refined as an ensemble with `{meta['ensemble_with']}` (mean maps, both networks' features); "
+                f"raw maps of the first" if meta.get("ensemble_with") else ". Raw maps")
+             + f": direct {js['raw']['direct']:.2f}, symmetric "
              f"{js['raw']['symmetric']:.2f}, self-symmetry {js['raw']['self_symmetry']:.2f}.", "",
              f"Command: `{meta['command']}`", "",
              "| variant | direct | symmetric | self-symmetry | s / pair (3 maps) |", "|---|---|---|---|---|"]
@@ -171,7 +192,8 @@ def main(argv):
         raise preflight.problem(f"unknown variant(s) {unknown}", "--variants", f"choose from {list(all_v)}")
     preflight.check_output_file(FLAGS.out, "--out")
     rec_dir = FLAGS.out + ".records"
-    meta = {"checkpoint": FLAGS.checkpoint, "split": FLAGS.split, "n_landmarks": FLAGS.n_landmarks,
+    meta = {"checkpoint": FLAGS.checkpoint, **({"ensemble_with": FLAGS.ensemble_with} if FLAGS.ensemble_with else {}),
+            "split": FLAGS.split, "n_landmarks": FLAGS.n_landmarks,
             "variants": chosen, "seed": FLAGS.seed,
             "command": "python experiments/refine_ablation.py " + " ".join(sys.argv[1:]),
             "configs": {v: all_v[v].record() for v in chosen}}
@@ -215,12 +237,15 @@ def main(argv):
             pairs.append((names[i], names[j]))
     k_max = max(all_v[v].k_end for v in chosen)
     matcher = Matcher.from_checkpoint(FLAGS.checkpoint, k_refine=k_max)
+    second = Matcher.from_checkpoint(FLAGS.ensemble_with, k_refine=k_max) if FLAGS.ensemble_with else None
     # a record holds the raw maps' errors and one entry per variant (with its config): a rerun
     # with more variants computes only the new ones
-    digest = settings_digest(matcher.params, model=matcher.model.to_json(), rows=FLAGS.n_landmarks, v=2)
+    digest = settings_digest(matcher.params, model=matcher.model.to_json(), rows=FLAGS.n_landmarks, v=2,
+                             **({} if second is None else
+                                {"second": settings_digest(second.params, model=second.model.to_json())}))
     os.makedirs(rec_dir, exist_ok=True)
     rows = landmark_subset(len(ds.landmarks(names[0])), FLAGS.n_landmarks, seed=0) if FLAGS.n_landmarks else None
-    prepared, desc, geo, arrays = {}, {}, {}, {}
+    prepared, desc, geo, arrays, prepared2, desc2 = {}, {}, {}, {}, {}, {}
 
     def shape(n):
         if n not in prepared:
@@ -230,9 +255,22 @@ def main(argv):
             geo[n] = GeodesicDistances(ds.mesh(n), mode="exact", **({"cutoff": 0.0} if FLAGS.n_landmarks else {}))
             samples = {s: np.asarray(farthest_point_sample(ds.mesh(n).vertices, s), np.int32)
                        for s in {all_v[v].n_samples for v in chosen} if s}
-            arrays[n] = {"evecs": jax.numpy.asarray(p.evecs), "mask": p.mask, "mass": p.mass, "samples": samples}
+            xyz = np.zeros((len(p.mask), 3), np.float32)
+            xyz[: p.n] = ds.mesh(n).vertices
+            arrays[n] = {"evecs": jax.numpy.asarray(p.evecs), "mask": p.mask, "mass": p.mass, "samples": samples,
+                         "xyz": xyz}
             if any(all_v[v].guided for v in chosen):  # per-vertex [Feat1, Feat2]
                 arrays[n]["features"] = matcher.vertex_features(p)
+            if second is not None:
+                p2 = prepared2[n] = second.prepare(ds.mesh(n))
+                desc2[n] = second.descriptors(p2)
+                if p2.mask.shape != p.mask.shape:
+                    raise DfmError(f"{n}: the two networks pad the shape differently")
+                if "features" in arrays[n]:  # [F1, F1', F2, F2']: the halves stay halves
+                    f, g = np.asarray(arrays[n]["features"]), np.asarray(second.vertex_features(p2))
+                    hf, hg = f.shape[1] // 2, g.shape[1] // 2
+                    arrays[n]["features"] = jax.numpy.asarray(
+                        np.concatenate([f[:, :hf], g[:, :hg], f[:, hf:], g[:, hg:]], axis=1))
         return prepared[n]
 
     bar = tqdm(pairs, desc="pairs", disable=not FLAGS.progress, file=sys.stderr)
@@ -247,6 +285,12 @@ def main(argv):
         pa, pb = shape(a), shape(b)
         r = matcher.match_prepared(pa, pb, which=tuple(w for _, w in KINDS), refine=False,
                                    desc_a=desc[a], desc_b=desc[b])
+        fmaps = r.fmaps
+        if second is not None:  # the mean of the two networks' maps, cut to the smaller k
+            r2 = second.match_prepared(prepared2[a], prepared2[b], which=tuple(w for _, w in KINDS), refine=False,
+                                       desc_a=desc2[a], desc_b=desc2[b])
+            k = min(matcher.model.k, second.model.k)
+            fmaps = type(fmaps)(*((np.asarray(x)[:k, :k] + np.asarray(y)[:k, :k]) / 2 for x, y in zip(fmaps, r2.fmaps)))
         rec = dict(old, source=a, target=b, digest=digest)
         gts = {kind: ds.ground_truth(a, a if kind == "self_symmetry" else b, kind, rows=rows) for kind, _ in KINDS}
         geo_t = {"direct": geo[b], "symmetric": geo[b], "self_symmetry": geo[a]}
@@ -261,7 +305,7 @@ def main(argv):
                 d["samples"] = d["samples"].get(cfg.n_samples)
                 sh[key] = d
             t0 = time.time()
-            p2p = refine_six(r.fmaps, sh, [w for _, w in KINDS], cfg, memo=memo)
+            p2p = refine_six(fmaps, sh, [w for _, w in KINDS], cfg, memo=memo)
             p2p = {w: np.asarray(jax.block_until_ready(m))[: n_of[w]] for w, m in p2p.items()}
             rec[v] = {"seconds": time.time() - t0, "config": cfg.record()}
             rec[v].update({kind: float(100 * landmark_errors(p2p[w], gts[kind], geo_t[kind]).mean())

@@ -169,6 +169,9 @@ def test_every_config_loads_and_derived_configs_change_only_what_they_say():
     assert dataclasses.replace(point_all, split="fit", val_split="val", n_val_pairs=base.n_val_pairs) == point10k
     k50 = loaded["faust_wks_point_10k_k50.py"]
     assert k50.model.k == 50 and dataclasses.replace(k50, model=point10k.model) == point10k
+    k50_all = loaded["faust_wks_point_10k_k50_all.py"]
+    assert (k50_all.split, k50_all.val_split, k50_all.n_val_pairs) == ("train", "", 0)
+    assert dataclasses.replace(k50_all, split="fit", val_split="val", n_val_pairs=base.n_val_pairs) == k50
 
 
 def test_evaluate_symmetric_flag_lists_exactly_the_refiners_modes():

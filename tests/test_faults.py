@@ -317,6 +317,7 @@ CASES = {
     "k_refine_not_above_k": (lambda w: _match(w, w.a, w.b, "--k_refine", "10"), ["--k_refine", "must exceed 12"]),
     "zoomout_step_0": (lambda w: _eval(w, "--zoomout_step", "0"), ["--zoomout_step", "0"]),
     "eval_feature_weight_nan": (lambda w: _eval(w, "--feature_weight", "nan"), ["--feature_weight", "not a number"]),
+    "eval_pair_consensus_unknown": (lambda w: _eval(w, "--pair_consensus", "self"), ["--pair_consensus", "'self'"]),
     "match_feature_weight_negative": (lambda w: _match(w, w.a, w.b, "--feature_weight", "-0.5"),
                                       ["--feature_weight", "-0.5", ">= 0"]),
     "refine_step_0": (lambda w: _match(w, w.a, w.b, "--refine_step", "0"), ["--refine_step", "0"]),
@@ -357,7 +358,8 @@ CASES = {
     "flag_required": (lambda w: ("evaluate.py", ["--data_root", w.fam, "--out", "OUT/x.json"]), ["--checkpoint"]),
 }
 # cases whose check comes before JAX starts (flags and output locations): well under a second
-EARLY = {"align_ablation_variant_unknown", "consensus_maps_missing", "eval_feature_weight_nan", "flag_enum", "flag_not_an_integer",
+EARLY = {"align_ablation_variant_unknown", "consensus_maps_missing", "eval_feature_weight_nan",
+         "eval_pair_consensus_unknown", "flag_enum", "flag_not_an_integer",
          "flag_required", "flag_unknown", "k_refine_negative", "match_feature_weight_negative",
          "max_pairs_negative", "n_landmarks_negative", "out_dir_is_a_file", "out_dir_unwritable", "out_is_a_folder",
          "out_parent_is_a_file", "out_unwritable", "prepare_k_negative", "prepare_perturb_kind_unknown",

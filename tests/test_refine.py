@@ -108,6 +108,57 @@ def test_symmetric_maps_composed_from_the_refined_direct_and_self_maps(blob):
     assert acc["direct_then_self"]["symmetric_ab"] > 0.9 and acc["self_then_direct"]["symmetric_ab"] > 0.9
 
 
+def test_pair_consensus_repairs_the_symmetric_map_from_the_pairs_own_routes(blob):
+    """RefineConfig(pair_consensus=("symmetric",)): a symmetric map refined from garbage is
+    re-chosen as the medoid of itself and its two routes through the (good) direct and self
+    maps, which agree; the other maps are ZoomOut's own. The settings are validated."""
+    gt, rng = blob["gt"], blob["rng"]
+    ev_a, ev_b, m_a, m_b = blob["ev_a"], blob["ev_b"], blob["m_a"], blob["m_b"]
+    direct_nm = _noisy(_fmap(gt["direct_ab"], ev_a, ev_b, m_a), rng)
+    self_m = _noisy(_fmap(gt["self_a"], ev_a, ev_a, m_a), rng)
+    self_n = _noisy(_fmap(gt["self_b"], ev_b, ev_b, m_b), rng)
+    garbage = rng.standard_normal((K0, K0)).astype(np.float32)
+    maps = SixMaps(direct_nm.T, direct_nm, garbage, garbage, self_m, self_n)
+    which = ["symmetric_ab", "direct_ab", "self_a"]
+    sh = _shapes(blob)
+    plain = refine_six(maps, sh, which, RefineConfig(k_end=K_END))
+    with pytest.raises(ValueError, match="vertex positions"):
+        refine_six(maps, sh, which, RefineConfig(k_end=K_END, pair_consensus=("symmetric",)))
+    sh["a"]["xyz"], sh["b"]["xyz"] = blob["v"], blob["v"][blob["perm"]]
+    cons = refine_six(maps, sh, which, RefineConfig(k_end=K_END, pair_consensus=("symmetric",)))
+    acc = {w: float(np.mean(np.asarray(cons[w]) == gt[w])) for w in which}
+    assert float(np.mean(np.asarray(plain["symmetric_ab"]) == gt["symmetric_ab"])) < 0.5
+    assert acc["symmetric_ab"] > 0.9, acc
+    for w in ("direct_ab", "self_a"):
+        np.testing.assert_array_equal(np.asarray(cons[w]), np.asarray(plain[w]))
+    assert RefineConfig(pair_consensus=("symmetric",)).record()["pair_consensus"] == ["symmetric"]
+    assert "pair_consensus" not in RefineConfig().record()  # old records keep their keys
+    for bad in (dict(pair_consensus="symmetric"), dict(pair_consensus=("self",)),
+                dict(pair_consensus=("symmetric",), symmetric="direct_then_self")):
+        with pytest.raises(ValueError):
+            RefineConfig(**bad)
+
+
+def test_zoomout_from_the_leading_block_of_a_larger_map(blob):
+    """RefineConfig(k_start=k): ZoomOut starts from each network map's leading k x k block, as
+    if the network had given that block; larger than the map is refused."""
+    gt, rng = blob["gt"], blob["rng"]
+    ev_a, ev_b, m_a = blob["ev_a"], blob["ev_b"], blob["m_a"]
+    direct_nm = _noisy(_fmap(gt["direct_ab"], ev_a, ev_b, m_a, k=16), rng)
+    eye = np.eye(16, dtype=np.float32)
+    big = SixMaps(direct_nm.T, direct_nm, eye, eye, eye, eye)
+    cut = SixMaps(*(np.asarray(x)[:K0, :K0] for x in big))
+    a = refine_six(big, _shapes(blob), ["direct_ab"], RefineConfig(k_end=K_END, step=3, k_start=K0))
+    b = refine_six(cut, _shapes(blob), ["direct_ab"], RefineConfig(k_end=K_END, step=3))
+    np.testing.assert_array_equal(np.asarray(a["direct_ab"]), np.asarray(b["direct_ab"]))
+    assert float(np.mean(np.asarray(a["direct_ab"]) == gt["direct_ab"])) > 0.9
+    with pytest.raises(ValueError, match="exceeds"):
+        refine_six(big, _shapes(blob), ["direct_ab"], RefineConfig(k_end=K_END, k_start=20))
+    with pytest.raises(ValueError, match="k_start"):
+        RefineConfig(k_end=30, k_start=40)
+    assert "k_start" not in RefineConfig().record() and RefineConfig(k_start=20).record()["k_start"] == 20
+
+
 def test_refine_config_refuses_bad_settings():
     with pytest.raises(ValueError, match="symmetric must be one of"):
         RefineConfig(symmetric="both")

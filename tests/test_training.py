@@ -206,6 +206,33 @@ def test_matcher_feature_guided_refinement(family, trained, tmp_path):
     np.testing.assert_array_equal(saved, r.refined["direct_ab"])
 
 
+def test_evaluate_script_with_the_recommended_refinement(family, trained, tmp_path):
+    """experiments/evaluate.py end to end with faust_wks_point's refinement flags (per-map guide
+    weights, involutive self maps, the pair's own consensus of the symmetric maps): it writes
+    every stage, and its records name the refinement, consensus included."""
+    import json
+    import subprocess
+    import sys
+
+    wd, _ = trained
+    out = tmp_path / "e.json"
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    p = subprocess.run([sys.executable, os.path.join(repo, "experiments", "evaluate.py"), "--checkpoint", wd,
+                        "--data_root", family.root, "--pairs", "test", "--max_pairs", "1", "--geodesics", "dijkstra",
+                        "--k_refine", "40", "--zoomout_step", "5", "--feature_weight", "0.5",
+                        "--self_feature_weight", "1.0", "--involutive_self", "--pair_consensus", "symmetric",
+                        "--out", str(out), "--noprogress"],
+                       capture_output=True, text=True, timeout=300, env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = json.loads(out.read_text())
+    assert res["n_pairs"] == 1
+    for stage in ("raw", "zoomout"):
+        assert all(np.isfinite(res[stage][k]) for k in ("direct", "symmetric", "self_symmetry")), res[stage]
+    rc = res["refinement"]
+    assert (rc["pair_consensus"], rc["self_feature_weight"], rc["involutive_self"]) == (["symmetric"], 1.0, True)
+    assert (rc["k_end"], rc["step"], rc["feature_weight"]) == (40, 5, 0.5)
+
+
 def test_matcher_feature_readout(family, trained, tmp_path):
     """Matcher(readout_feature_weight=w): each raw functional map read out once at k with the
     weighted features beside the spectral embedding, the target's feature halves swapped for

@@ -179,7 +179,8 @@ def test_kpconv_trains_checkpoints_and_matches(family, tmp_path):
     from dfmjax.model import shape_features
     from dfmjax.refine import RefineConfig
 
-    guided = Matcher.from_checkpoint(wd, k_refine=16, refinement=RefineConfig(step=4, feature_weight=0.5))
+    guided = Matcher.from_checkpoint(wd, k_refine=16, refinement=RefineConfig(step=4, feature_weight=0.5,
+                                                                             pair_consensus=("symmetric",)))
     pa = guided.prepare(ma)
     f1, f2 = shape_features(guided.params, guided.model, jax.tree_util.tree_map(np.asarray, pa.record))
     points = np.concatenate([np.asarray(f1), np.asarray(f2)], axis=1)
@@ -189,9 +190,22 @@ def test_kpconv_trains_checkpoints_and_matches(family, tmp_path):
     np.testing.assert_allclose(feats[: ma.n_vertices], points[pa.vertex_to_point[: ma.n_vertices]],
                                rtol=1e-3, atol=1e-4)  # jit against eager rounding
     assert not feats[ma.n_vertices:].any()
-    rg = guided.match(ma, mb, which=("direct_ab",))
-    p = np.asarray(rg.refined["direct_ab"])
-    assert p.shape == (ma.n_vertices,) and p.min() >= 0 and p.max() < mb.n_vertices
+    # ... and, jitted with it, the pair consensus of the symmetric map: the medoid of ZoomOut's
+    # symmetric map (from the same matcher without it) and its routes through the direct and self maps
+    from dfmjax.consensus import medoid_map
+
+    which = ("direct_ab", "symmetric_ab", "self_a", "self_b")
+    rg = guided.match(ma, mb, which=which)
+    plain = Matcher.from_checkpoint(wd, k_refine=16, refinement=RefineConfig(step=4, feature_weight=0.5))
+    rp = plain.match(ma, mb, which=which)
+    d, s_ab, sa, sb = (np.asarray(rg.refined[w]) for w in which)
+    assert d.shape == s_ab.shape == (ma.n_vertices,) and min(d.min(), s_ab.min()) >= 0
+    assert max(d.max(), s_ab.max()) < mb.n_vertices
+    for w in ("direct_ab", "self_a", "self_b"):
+        np.testing.assert_array_equal(np.asarray(rp.refined[w]), np.asarray(rg.refined[w]))
+    xyz_b = plain.prepare(mb).xyz[: mb.n_vertices]
+    expect = medoid_map(np.stack([np.asarray(rp.refined["symmetric_ab"]), sb[d], d[sa]]), xyz_b)
+    assert np.mean(expect == s_ab) > 0.99  # jit against eager rounding of near-ties
 
 
 def test_class_grouped_pairs_stay_within_a_class_and_cover_it():

@@ -53,7 +53,7 @@ from dfmjax.errors import DfmError
 from dfmjax.features import register_backbone
 from dfmjax.features.operators import gradient_matrices, mesh_operators, pointcloud_operators
 from dfmjax.mesh import Mesh, normalize_area
-from dfmjax.spectral import laplacian_basis
+from dfmjax.spectral import arpack_start, laplacian_basis
 
 __all__ = [
     "DiffusionNetConfig",
@@ -235,13 +235,13 @@ def preprocess_points(points: np.ndarray, cfg: DiffusionNetConfig = CPU_CONFIG) 
         L = sp.coo_matrix((ops["L_vals"], (ops["L_rows"], ops["L_cols"])), shape=(n, n)).tocsr()
         mass = ops["mass"]
         k = min(cfg.k_eig, n - 2)
-        evals, evecs = sla.eigsh(L, k=k, M=sp.diags(mass), sigma=-1e-2, which="LM", tol=1e-10)
+        evals, evecs = sla.eigsh(L, k=k, M=sp.diags(mass), sigma=-1e-2, which="LM", tol=1e-10, v0=arpack_start(n))
         order = np.argsort(evals)
         evals, evecs = np.maximum(evals[order], 0.0), evecs[:, order]
         evecs = evecs / np.sqrt(np.einsum("ij,i,ij->j", evecs, mass, evecs))
         return {"evals": evals, "evecs": evecs}
 
-    e = cached_arrays("dn_pc_basis", content_key(p, k=int(cfg.k_eig), knn=int(cfg.k_nn), v=1), eig)
+    e = cached_arrays("dn_pc_basis", content_key(p, k=int(cfg.k_eig), knn=int(cfg.k_nn), v=2), eig)
     wks = _wks_of(e["evals"], e["evecs"], cfg) if "wks" in cfg.input else None
     return _assemble(p, ops["mass"], e["evals"], e["evecs"], ops, wks, cfg)
 
