@@ -109,6 +109,14 @@ class Matcher:
     """
 
     FAST = RefineConfig(n_samples=2000, step=5)
+    #: The refinement chosen on FAUST_r's validation split for the point-loss model
+    #: (``Matcher.pretrained("faust_wks_point", refinement=Matcher.GUIDED)``): feature-guided
+    #: ZoomOut, 5 eigenfunctions a step, guide weight 0.5 (self maps 1.0, kept involutions),
+    #: then the symmetric maps' pair consensus (``refine_point10k_pair.md``; 380 test pairs:
+    #: 1.43 / 2.22 / 1.95 with the model retrained on 000-079). It needs a model with
+    #: per-vertex features (DiffusionNet; KPConv's are spread from its points).
+    GUIDED = RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0, involutive_self=True,
+                          pair_consensus=("symmetric",))
 
     def __init__(self, model: ModelConfig, params, k_refine: int = 100, zoomout_step: Optional[int] = None,
                  quantum: int = 512, use_cache: bool = True, refinement: Optional[RefineConfig] = None,

@@ -207,6 +207,9 @@ def test_matcher_keeps_its_refinements_step_unless_told_otherwise():
     assert Matcher(model, {}, refinement=Matcher.FAST, zoomout_step=2).refinement.step == 2
     plain = Matcher(model, {}, k_refine=80)
     assert (plain.refinement.step, plain.refinement.k_end, plain.refinement.n_samples) == (1, 80, 0)
+    guided = Matcher(model, {}, refinement=Matcher.GUIDED)  # the validated faust_wks_point refinement
+    assert guided.refinement == RefineConfig(k_end=100, step=5, feature_weight=0.5, self_feature_weight=1.0,
+                                             involutive_self=True, pair_consensus=("symmetric",))
 
 
 def test_feature_guided_zoomout(blob):

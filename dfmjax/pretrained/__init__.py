@@ -44,8 +44,8 @@ MODELS: Dict[str, Dict[str, str]] = {
                        "steps with the point loss at weight 3 (step 10,000 of benchmarks/runs/faust_wks_point_10k, "
                        "experiments/configs/faust_wks_point_10k.py)"),
         "inputs": ("as faust_wks (WKS input, DiffusionNet CPU preset, k = 30); its features are trained for "
-                   "feature-guided refinement: use RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0, "
-                   "involutive_self=True, pair_consensus=('symmetric',)) and, for maps "
+                   "feature-guided refinement: use refinement=Matcher.GUIDED (RefineConfig(step=5, feature_weight=0.5, "
+                   "self_feature_weight=1.0, involutive_self=True, pair_consensus=('symmetric',))) and, for maps "
                    "without refinement, readout_feature_weight=0.5; its robustness to the stress sets was not "
                    "measured"),
     },
