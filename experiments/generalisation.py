@@ -57,6 +57,9 @@ flags.DEFINE_list("align_rounds", None, "Local rounds of the rotation search, in
                   "'none': the global round only).")
 flags.DEFINE_float("feature_weight", 0.0, "Feature-guided ZoomOut (RefineConfig.feature_weight; 0: the protocol's "
                    "ZoomOut); rows are named <model>+fg<weight>.")
+flags.DEFINE_bool("guided", False, "Refine with Matcher.GUIDED (the refinement chosen on validation for the point-loss "
+                  "model faust_wks_point: feature-guided ZoomOut step 5, per-map weights, the symmetric maps' pair "
+                  "consensus); rows are named <model>+guided. Not with --feature_weight.")
 flags.DEFINE_bool("render_only", False, "Only re-render the table from the committed records.")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
 flags.DEFINE_bool("progress", True, "Progress bars.")
@@ -104,11 +107,14 @@ def _score(name, ckpt, s, matcher_of, code):
         name = f"{name}+tta{FLAGS.adapt_steps}"
     if FLAGS.feature_weight:
         name = f"{name}+fg{FLAGS.feature_weight:g}"
+    if FLAGS.guided:
+        name = f"{name}+guided"
     path = os.path.join(FLAGS.records, name, f"{s}.json")
     key = {"code_key": code, "checkpoint": os.path.relpath(os.path.abspath(ckpt)), "checkpoint_step": step,
            "pairs": [list(p) for p in pairs], "n_landmarks": FLAGS.n_landmarks, "landmark_seed": 0,
            "k_refine": FLAGS.k_refine, "root": os.path.relpath(os.path.abspath(root)),
            **({"feature_weight": FLAGS.feature_weight} if FLAGS.feature_weight else {}),
+           **({"refinement": matcher.refinement.record()} if FLAGS.guided else {}),
            "adapt": {"steps": FLAGS.adapt_steps, "lr": FLAGS.adapt_lr} if FLAGS.adapt_steps else None}
     if acfg_align is not None:  # absent otherwise, so the records made before the flag keep their keys
         key["align"] = {"reference": os.path.relpath(os.path.abspath(FLAGS.align_to)),
@@ -257,6 +263,9 @@ def main(argv):
     from dfmjax import preflight
 
     preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
+    if FLAGS.guided and FLAGS.feature_weight:
+        raise preflight.problem("conflicting flags", "--guided", "Matcher.GUIDED sets its own feature weights: "
+                                "drop --feature_weight")
     if FLAGS.align_to:
         from dfmjax.errors import DfmError
         from dfmjax.mesh import load_mesh
@@ -286,7 +295,7 @@ def main(argv):
             cfg, params, step = load_params(ckpt)
             from dfmjax.refine import RefineConfig
 
-            refinement = RefineConfig(feature_weight=FLAGS.feature_weight)
+            refinement = Matcher.GUIDED if FLAGS.guided else RefineConfig(feature_weight=FLAGS.feature_weight)
             cache[ckpt] = (Matcher(cfg.model, params, k_refine=FLAGS.k_refine, refinement=refinement), step)
         return cache[ckpt]
 

@@ -337,6 +337,8 @@ CASES = {
     "align_to_missing": (lambda w: _gen(w, "--align_to", os.path.join(w.base, "nope.off")), ["nope.off", "--align_to"]),
     "align_to_nan_mesh": (lambda w: _gen(w, "--align_to", w.mesh["nan"]), ["nan.off", "NaN"]),
     "feature_weight_negative": (lambda w: _gen(w, "--feature_weight", "-1"), ["--feature_weight", "-1", ">= 0"]),
+    "gen_guided_with_feature_weight": (lambda w: _gen(w, "--guided", "--feature_weight", "0.5"),
+                                       ["--guided", "--feature_weight"]),
     "align_rounds_not_numbers": (lambda w: _gen(w, "--align_to", w.a, "--align_rounds", "abc"), ["--align_rounds", "abc"]),
     "align_ablation_variant_unknown": (lambda w: ("align_ablation.py", ["--variants", "bogus", "--out", "OUT/a"]),
                                        ["--variants", "bogus"]),
@@ -359,7 +361,7 @@ CASES = {
 }
 # cases whose check comes before JAX starts (flags and output locations): well under a second
 EARLY = {"align_ablation_variant_unknown", "consensus_maps_missing", "eval_feature_weight_nan",
-         "eval_pair_consensus_unknown", "flag_enum", "flag_not_an_integer",
+         "eval_pair_consensus_unknown", "gen_guided_with_feature_weight", "flag_enum", "flag_not_an_integer",
          "flag_required", "flag_unknown", "k_refine_negative", "match_feature_weight_negative",
          "max_pairs_negative", "n_landmarks_negative", "out_dir_is_a_file", "out_dir_unwritable", "out_is_a_folder",
          "out_parent_is_a_file", "out_unwritable", "prepare_k_negative", "prepare_perturb_kind_unknown",

@@ -46,8 +46,8 @@ MODELS: Dict[str, Dict[str, str]] = {
         "inputs": ("as faust_wks (WKS input, DiffusionNet CPU preset, k = 30); its features are trained for "
                    "feature-guided refinement: use refinement=Matcher.GUIDED (RefineConfig(step=5, feature_weight=0.5, "
                    "self_feature_weight=1.0, involutive_self=True, pair_consensus=('symmetric',))) and, for maps "
-                   "without refinement, readout_feature_weight=0.5; its robustness to the stress sets was not "
-                   "measured"),
+                   "without refinement, readout_feature_weight=0.5; on the stress sets only rotated and re-meshed "
+                   "copies were measured (within 4% of the upright shapes, benchmarks/results/generalisation.md)"),
     },
 }
 
