@@ -236,9 +236,9 @@ def _pair_consensus(out: Dict, which: Sequence[str], shapes, kinds: Sequence[str
 
     new = dict(out)
     for name in which:
-        if name.split("_")[0] not in kinds:
-            continue
         kind, x, y = name.split("_")[0], name[-2], name[-1]
+        if kind not in kinds:
+            continue
         other = out[f"{'symmetric' if kind == 'direct' else 'direct'}_{x}{y}"]
         if shapes[y].get("xyz") is None:
             raise ValueError("pair_consensus needs the shapes' vertex positions (shapes[...]['xyz'])")

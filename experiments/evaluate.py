@@ -87,7 +87,8 @@ def check_dataset(ds, pairs):
 
 
 def check_flags():
-    """Flags and output locations (cheap; nothing is read or written)."""
+    """Flags and output locations (cheap; nothing is read or written). Returns the
+    ``--pair_consensus`` kinds as :class:`dfmjax.refine.RefineConfig` takes them."""
     from dfmjax import preflight
 
     preflight.check_required(FLAGS, "checkpoint", "data_root", "out")
@@ -96,7 +97,7 @@ def check_flags():
     preflight.check_float("--feature_weight", FLAGS.feature_weight, 0, why="0 is the paper's ZoomOut")
     if FLAGS.self_feature_weight is not None:
         preflight.check_float("--self_feature_weight", FLAGS.self_feature_weight, 0, why="0 is the paper's ZoomOut")
-    preflight.check_pair_consensus("--pair_consensus", FLAGS.pair_consensus, FLAGS.symmetric)
+    pair_consensus = preflight.check_pair_consensus("--pair_consensus", FLAGS.pair_consensus, FLAGS.symmetric)
     preflight.check_float("--readout_feature_weight", FLAGS.readout_feature_weight, 0, why="0 turns it off")
     preflight.check_int("--max_pairs", FLAGS.max_pairs, 0, why="0 evaluates all pairs")
     preflight.check_int("--n_landmarks", FLAGS.n_landmarks, 0, why="0 scores every row")
@@ -111,6 +112,7 @@ def check_flags():
         preflight.check_output_dir(FLAGS.save_maps, "--save_maps")
         for sub in ("raw",) + (("readout",) if FLAGS.readout_feature_weight else ()):
             preflight.check_output_dir(os.path.join(FLAGS.save_maps, sub), "--save_maps")
+    return pair_consensus
 
 
 def main(argv):
@@ -118,7 +120,7 @@ def main(argv):
 
     cli.start(argv, FLAGS.cache_dir)
     # before JAX starts: flags, output locations, the checkpoint's files, the dataset
-    check_flags()
+    pair_consensus = check_flags()
     preflight.resolve_checkpoint(FLAGS.checkpoint)
     from dfmjax.datasets import ShapeDataset
 
@@ -162,7 +164,7 @@ def main(argv):
                       refinement=RefineConfig(feature_weight=FLAGS.feature_weight,
                                               self_feature_weight=FLAGS.self_feature_weight,
                                               involutive_self=FLAGS.involutive_self, symmetric=FLAGS.symmetric,
-                                              pair_consensus=tuple(dict.fromkeys(FLAGS.pair_consensus))),
+                                              pair_consensus=pair_consensus),
                       readout_feature_weight=FLAGS.readout_feature_weight)
     dp = FLAGS.data_parallel if FLAGS.data_parallel is not None else jax.local_device_count() > 1
     records = FLAGS.out + ".partial"  # per-pair records: a rerun after an interruption resumes from them

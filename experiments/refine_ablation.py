@@ -255,10 +255,8 @@ def main(argv):
             geo[n] = GeodesicDistances(ds.mesh(n), mode="exact", **({"cutoff": 0.0} if FLAGS.n_landmarks else {}))
             samples = {s: np.asarray(farthest_point_sample(ds.mesh(n).vertices, s), np.int32)
                        for s in {all_v[v].n_samples for v in chosen} if s}
-            xyz = np.zeros((len(p.mask), 3), np.float32)
-            xyz[: p.n] = ds.mesh(n).vertices
             arrays[n] = {"evecs": jax.numpy.asarray(p.evecs), "mask": p.mask, "mass": p.mass, "samples": samples,
-                         "xyz": xyz}
+                         "xyz": p.xyz}
             if any(all_v[v].guided for v in chosen):  # per-vertex [Feat1, Feat2]
                 arrays[n]["features"] = matcher.vertex_features(p)
             if second is not None:
