@@ -79,18 +79,26 @@ def auc(scores_failed: np.ndarray, scores_good: np.ndarray) -> float:
     return float(((f[:, None] > g[None, :]).sum() + 0.5 * (f[:, None] == g[None, :]).sum()) / (len(f) * len(g)))
 
 
-def pick(errs: Dict, energies: Dict, rule: str) -> float:
-    """The error of the map a rule keeps: a candidate's name, ``oracle``, ``default`` (the
-    matcher's rule, :func:`dfmjax.candidates.choose` with the default config), or
-    ``energy:<name>`` (the lowest of that energy, no margin)."""
+def default_candidates() -> tuple:
+    """The candidates of the default path: the network's refined map and today's axiomatic ones.
+    Records may hold more (``axiomatic_guided``, a lever's ``network_<lever>``); rules that are
+    not told otherwise choose among these only."""
+    return ("network",) + tuple(CandidateConfig().axiomatic)
+
+
+def pick(errs: Dict, energies: Dict, rule: str, cands: tuple = ()) -> float:
+    """The error of the map a rule keeps: a candidate's name, ``oracle`` (the better of
+    ``cands`` by the labels), ``default`` (the matcher's rule, :func:`dfmjax.candidates.choose`
+    with the default config, over ``cands``), or ``energy:<name>`` (the lowest of that energy
+    over ``cands``, no margin). ``cands`` defaults to :func:`default_candidates`."""
+    cands = tuple(cands) or default_candidates()
     if rule == "oracle":
-        return min(v for c, v in errs.items() if c != "network_raw")
+        return min(errs[c] for c in cands)
     if rule == "default":
         cfg = CandidateConfig()
-        return errs[choose({c: energies[c][cfg.energy] for c in energies}, cfg.margin)]
+        return errs[choose({c: energies[c][cfg.energy] for c in cands}, cfg.margin)]
     if rule.startswith("energy:"):
         e = rule.split(":", 1)[1]
-        cands = list(energies)
         return errs[min(cands, key=lambda c: (energies[c][e], cands.index(c)))]
     return errs[rule]
 
@@ -100,13 +108,13 @@ def is_unseen(r: Dict) -> bool:
     return r["group"] in ("unseen", "cross") or (r["group"] == "self" and faust_pose(r["source"]) in UNSEEN_POSES)
 
 
-def summary(records: List[Dict], rule: str) -> Dict:
+def summary(records: List[Dict], rule: str, cands: tuple = ()) -> Dict:
     """Means (x100) of the kept maps: ``seen`` / ``unseen`` for FAUST_r, ``all`` otherwise."""
     groups = {"seen": [], "unseen": []}
     faust = all(r["source"].startswith("tr_reg_") for r in records)
     for r, kind, errs, en in maps_of(records):
         g = ("unseen" if is_unseen(r) else "seen") if faust else "unseen"
-        groups[g].append((kind, pick(errs, en, rule), r))
+        groups[g].append((kind, pick(errs, en, rule, cands), r))
     out = {}
     for g, rows in groups.items():
         if not rows:
@@ -123,12 +131,13 @@ def energy_ablation(records: List[Dict]) -> Dict:
     """For each energy: the kept maps' means when it chooses, and its AUC over every candidate map."""
     out = {}
     all_maps = maps_of(records)
+    cands = default_candidates()
     for e in ENERGY_NAMES:
-        if any(not np.isfinite(en[c][e]) for _, _, _, en in all_maps for c in en):
+        if any(not np.isfinite(en[c][e]) for _, _, _, en in all_maps for c in cands):
             continue
         s = summary(records, f"energy:{e}")
-        failed = [en[c][e] for _, _, errs, en in all_maps for c in en if errs[c] > FAILED]
-        good = [en[c][e] for _, _, errs, en in all_maps for c in en if errs[c] <= FAILED]
+        failed = [en[c][e] for _, _, errs, en in all_maps for c in cands if errs[c] > FAILED]
+        good = [en[c][e] for _, _, errs, en in all_maps for c in cands if errs[c] <= FAILED]
         out[e] = {"summary": s, "auc": auc(failed, good), "n_failed": len(failed), "n_good": len(good)}
     return out
 
@@ -138,12 +147,12 @@ def confidence_figures(records: List[Dict], cfg: CandidateConfig) -> Dict:
     the returned maps, and the error of the maps it flags (confidence below ``warn_below``)."""
     every, returned = ([], []), ([], [])
     flagged = []
+    cands = default_candidates()
     for r, kind, errs, en in maps_of(records):
-        name = NAME[kind]
-        for c in en:
+        for c in cands:
             conf = confidence(en[c][cfg.energy], cfg)
             every[errs[c] <= FAILED].append(1 - conf)
-        c = choose({x: en[x][cfg.energy] for x in en}, cfg.margin)
+        c = choose({x: en[x][cfg.energy] for x in cands}, cfg.margin)
         conf = confidence(en[c][cfg.energy], cfg)
         returned[errs[c] <= FAILED].append(1 - conf)
         if conf < cfg.warn_below:
@@ -151,6 +160,27 @@ def confidence_figures(records: List[Dict], cfg: CandidateConfig) -> Dict:
     return {"auc_every_candidate": auc(*every), "n_failed_candidates": len(every[0]), "n_good_candidates": len(every[1]),
             "auc_returned": auc(*returned), "n_failed_returned": len(returned[0]),
             "n_flagged_returned": len(flagged), "mean_error_flagged": float(np.mean(flagged)) if flagged else None}
+
+
+def load_levers() -> Dict[str, List[Dict]]:
+    """``{file stem: records}`` of ``unseen_poses/levers/*.jsonl`` (``experiments/unseen_poses.py --lever``)."""
+    folder = os.path.join(RECORDS, "levers")
+    names = sorted(f[:-len(".jsonl")] for f in os.listdir(folder) if f.endswith(".jsonl")) if os.path.isdir(folder) else []
+    return {n: load(os.path.join("levers", n)) for n in names}
+
+
+def lever_rows(records: List[Dict]) -> List[tuple]:
+    """``[(label, summary)]``: the network with and without the lever, and the default path's
+    choice without it, with it as one more candidate, and with it in the network's place."""
+    lever = records[0]["lever"]["name"]
+    adapted = f"network_{lever}"
+    base = default_candidates()
+    return [("network (no lever)", summary(records, "network")),
+            (f"network after {lever}", summary(records, adapted)),
+            ("default path (no lever)", summary(records, "default", base)),
+            (f"default path + {lever} as a candidate", summary(records, "default", base + (adapted,))),
+            (f"default path, {lever} in the network's place",
+             summary(records, "default", (adapted,) + tuple(c for c in base if c != "network")))]
 
 
 def fmt(v):
@@ -185,6 +215,28 @@ def main():
                          fmt(s.get("unseen", {}).get("max_pair_direct")), "–"])
         md += markdown_table(["chooser", "seen direct", "seen symmetric", "seen self", "unseen direct",
                               "unseen symmetric", "unseen self", "unseen max direct", "AUC"], rows).splitlines() + [""]
+    levers = {n: r for n, r in load_levers().items() if r}
+    if levers:
+        res["validation_levers"] = {}
+        md += ["## Test-time levers (validation records, before any test read)", "",
+               "`experiments/unseen_poses.py --lever tta` adapts the network on each pair alone with the unsupervised "
+               "loss (weights restored between pairs), `--lever collection` once on every validation shape; the other "
+               "candidates are the same jobs' records without the lever. Seconds: the adaptation per pair (collection: "
+               "once for all).", ""]
+        rows = []
+        for n, recs in levers.items():
+            lv = recs[0]["lever"]
+            res["validation_levers"][n] = {"lever": lv, "n_records": len(recs),
+                                          "adapt_s_mean": float(np.mean([r["adapt_s"] for r in recs])),
+                                          "rows": {label: s for label, s in lever_rows(recs)}}
+            for label, s in lever_rows(recs):
+                rows.append([f"{lv['name']}, {lv['steps']} steps, lr {lv['lr']:g} ({len(recs)} jobs)", label,
+                             *(fmt(s.get(g, {}).get(k)) for g in ("seen", "unseen") for k in ("direct", "symmetric")),
+                             fmt(s.get("unseen", {}).get("max_pair_direct")),
+                             str(sum(s.get(g, {}).get("n_failed", 0) for g in ("seen", "unseen"))),
+                             fmt(float(np.mean([r["adapt_s"] for r in recs])))])
+        md += markdown_table(["lever", "maps", "seen direct", "seen symmetric", "unseen direct", "unseen symmetric",
+                              "unseen max direct", "failed maps", "adapt s"], rows).splitlines() + [""]
     if test:
         step = 800
         n_groups = {g: sum(r["group"] == g for r in test) for g in ("unseen", "cross", "seen", "self")}

@@ -121,6 +121,18 @@ def atomic_save_npz(path: str, **arrays: np.ndarray) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def load_json(path: str) -> Optional[dict]:
+    """The JSON object of a file written by this package, ``None`` when it is missing, and
+    ``{}`` when it is unreadable or cut short (the caller then rewrites it)."""
+    if not os.path.isfile(path):
+        return None
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return {}
+
+
 def load_npz(path: str, expect: Sequence[str] = ()) -> Optional[Dict[str, np.ndarray]]:
     """All arrays of an ``.npz`` file, or ``None`` when it is missing, cut short or corrupt
     (every array is read, so zip CRC errors surface here) or lacks a key of ``expect``."""

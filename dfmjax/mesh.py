@@ -21,6 +21,7 @@ __all__ = [
     "MAX_COORDINATE",
     "Mesh",
     "MeshError",
+    "check_input_file",
     "load_mesh",
     "save_off",
     "validate_mesh",
@@ -465,6 +466,19 @@ def _read_with_trimesh(path: str):
     return vertices, faces
 
 
+def check_input_file(path, what: str, extensions: str) -> str:
+    """``path`` as a string once it names a non-empty file; else a :class:`MeshError` that
+    says what it is instead (a folder, nothing, an empty file). ``what``: "mesh" or "point"."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise MeshError(f"{path}: is a folder, not a {what} file (give the path of a {extensions} file in it)")
+    if not os.path.isfile(path):
+        raise MeshError(f"{path}: no such {what} file")
+    if os.path.getsize(path) == 0:
+        raise MeshError(f"{path}: file is empty")
+    return path
+
+
 def load_mesh(path: str, validate: bool = True, name: Optional[str] = None) -> Mesh:
     """Load an OFF/PLY/OBJ triangle mesh without reordering or merging vertices.
 
@@ -477,13 +491,7 @@ def load_mesh(path: str, validate: bool = True, name: Optional[str] = None) -> M
       A :class:`Mesh` whose vertex order is the file's; its faces are wound consistently and
       outward (:mod:`dfmjax.orientation`; a warning says when any were flipped).
     """
-    path = os.fspath(path)
-    if os.path.isdir(path):
-        raise MeshError(f"{path}: is a folder, not a mesh file (give the path of an .off/.ply/.obj file in it)")
-    if not os.path.isfile(path):
-        raise MeshError(f"{path}: no such mesh file")
-    if os.path.getsize(path) == 0:
-        raise MeshError(f"{path}: file is empty")
+    path = check_input_file(path, "mesh", ".off/.ply/.obj")
     if path.lower().endswith(".off"):
         vertices, faces = _read_off(path)
     else:

@@ -54,7 +54,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from dfmjax.cache import atomic_write_text
+from dfmjax.cache import atomic_write_text, load_json
 from dfmjax.datasets import GroundTruth, ShapeDataset, mask_text, read_mask, vts_text
 from dfmjax.errors import DfmError
 from dfmjax.mesh import save_off
@@ -110,14 +110,7 @@ def _stem_files(meshdir: str, stem: str) -> List[str]:
 
 def read_manifest(root: str) -> Optional[dict]:
     """The ``perturbations.json`` of a dataset root written by :func:`write_perturbed_dataset`, or None."""
-    path = os.path.join(os.path.abspath(root), MANIFEST)
-    if not os.path.isfile(path):
-        return None
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except (OSError, ValueError):
-        return {}
+    return load_json(os.path.join(os.path.abspath(root), MANIFEST))
 
 
 def write_perturbed_dataset(

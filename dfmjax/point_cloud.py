@@ -49,7 +49,7 @@ import scipy.sparse as sp
 
 from dfmjax.cache import cached_arrays, content_key
 from dfmjax.errors import DfmError, MeshError
-from dfmjax.mesh import MAX_COORDINATE, MIN_EXTENT, Mesh
+from dfmjax.mesh import MAX_COORDINATE, MIN_EXTENT, Mesh, check_input_file
 
 __all__ = [
     "POINT_EXTENSIONS",
@@ -191,13 +191,7 @@ def load_points(path: str, validate: bool = True, name: Optional[str] = None) ->
 
     A ``.ply`` that has faces is refused here (read it with :func:`load_shape` or
     :func:`dfmjax.mesh.load_mesh`)."""
-    path = os.fspath(path)
-    if os.path.isdir(path):
-        raise MeshError(f"{path}: is a folder, not a point file (give the path of a .ply/.xyz/.npy file in it)")
-    if not os.path.isfile(path):
-        raise MeshError(f"{path}: no such point file")
-    if os.path.getsize(path) == 0:
-        raise MeshError(f"{path}: file is empty")
+    path = check_input_file(path, "point", ".ply/.xyz/.npy")
     ext = os.path.splitext(path)[1].lower()
     if ext == ".npy":
         v = _read_npy_points(path)

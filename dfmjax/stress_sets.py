@@ -61,7 +61,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from dfmjax.cache import atomic_write_text
+from dfmjax.cache import atomic_write_text, load_json
 from dfmjax.datasets import ShapeDataset, mask_text, vts_text
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, save_off
@@ -176,7 +176,7 @@ def write_stress_set(src_root: str, out_root: str, stress: str, split: str = "te
         seed=int(seed), levels=levels, pair_levels=pair_levels if levels else None,
         scale_range=[float(x) for x in scale_range] if stress == "rigid_scale" else None,
         max_translation=float(max_translation) if stress == "rigid_scale" else None)))
-    old = _read_json(os.path.join(set_dir, MANIFEST))
+    old = load_json(os.path.join(set_dir, MANIFEST))
     if old is not None:
         if old.get("params") == params and old.get("complete") and all(
                 os.path.isfile(os.path.join(set_dir, p)) for p in old.get("files", [])):
@@ -286,7 +286,7 @@ def inverse_rotations(set_root: str) -> Dict[str, np.ndarray]:
       DfmError: the manifest exists but cannot be read, or a rotation is not 3 x 3.
     """
     path = os.path.join(set_root, MANIFEST)
-    manifest = _read_json(path)
+    manifest = load_json(path)
     if manifest is None:
         return {}
     try:
@@ -298,12 +298,3 @@ def inverse_rotations(set_root: str) -> Dict[str, np.ndarray]:
         raise DfmError(f"{path}: the rotation of {bad[0]} is not 3 x 3")
     return out
 
-
-def _read_json(path: str) -> Optional[dict]:
-    if not os.path.isfile(path):
-        return None
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except (OSError, ValueError):
-        return {}

@@ -39,6 +39,13 @@ flags.DEFINE_integer("max_self", 0, "At most this many self-symmetries: every un
                      "evenly (0: every shape).")
 flags.DEFINE_integer("n_landmarks", 0, "Score this many fixed template rows (0: every row, the protocol).")
 flags.DEFINE_string("cache_dir", None, "Pre-processing cache directory.")
+flags.DEFINE_enum("lever", None, ["tta", "collection"], "Also score the network after a test-time adaptation with the "
+                  "unsupervised loss (candidate 'network_<lever>'): 'tta' adapts on each pair alone (a self-symmetry "
+                  "on its shape; weights restored between pairs), 'collection' once on every shape of --part. The "
+                  "other candidates are copied from --base (the same jobs' records without a lever).")
+flags.DEFINE_string("base", None, "With --lever: the records of the same checkpoint and jobs without it.")
+flags.DEFINE_integer("adapt_steps", 20, "With --lever: adaptation steps.")
+flags.DEFINE_float("adapt_lr", 1e-3, "With --lever: the adaptation's constant Adam learning rate.")
 
 
 def jobs_of(ds, part):
@@ -67,11 +74,69 @@ def jobs_of(ds, part):
     return [j for rnd in itertools.zip_longest(*lists) for j in rnd if j is not None]
 
 
+def scored_maps(group):
+    """``((kind, point map), ...)`` scored for a job of ``group``."""
+    return (("self_symmetry", "self_a"),) if group == "self" else (("direct", "direct_ab"), ("symmetric", "symmetric_ab"))
+
+
+def lever_records(matcher, ds, todo, prep, geo_of, rows):
+    """``--lever``: each base record plus the adapted network's refined maps (candidate
+    ``network_<lever>``: errors, energies, adaptation and match seconds)."""
+    import dataclasses
+
+    from tqdm import tqdm
+
+    from dfmjax.adapt import AdaptConfig
+    from dfmjax.metrics import landmark_errors
+
+    with open(FLAGS.base) as f:
+        base = {(r["source"], r["target"]): r for r in map(json.loads, f)}
+    missing = [(a, b) for _, a, b in todo if (a, b) not in base]
+    if missing:  # the lever is compared on the base's jobs only
+        print(f"note: --base {FLAGS.base} lacks {len(missing)} of the jobs (first {missing[0]}); they are skipped",
+              file=sys.stderr)
+        todo = [j for j in todo if (j[1], j[2]) in base]
+    acfg = AdaptConfig(steps=FLAGS.adapt_steps, lr=FLAGS.adapt_lr)
+    name = f"network_{FLAGS.lever}"
+    solo = dataclasses.replace(matcher.candidates, axiomatic=())  # the adapted network's maps and energies only
+    collection = None
+    if FLAGS.lever == "collection":
+        t0 = time.time()
+        collection = matcher.adapted([ds.mesh(n) for n in ds.split(FLAGS.part)], acfg, progress=True)
+        collection.candidates = solo
+        collection_s = time.time() - t0
+    for group, a, b in tqdm(todo, desc=f"pairs ({name})", file=sys.stderr):
+        rec = json.loads(json.dumps(base[(a, b)]))
+        t0 = time.time()
+        if collection is None:
+            adapted = matcher.adapted([ds.mesh(a), ds.mesh(b)], acfg)
+            adapted.candidates = solo
+            rec["adapt_s"] = time.time() - t0
+        else:
+            adapted, rec["adapt_s"] = collection, collection_s
+        scored = scored_maps(group)
+        t1 = time.time()
+        r = adapted.match_prepared(prep(a), prep(b), which=tuple(w for _, w in scored))
+        rec["adapted_match_s"] = time.time() - t1
+        rec["lever"] = {"name": FLAGS.lever, "steps": acfg.steps, "lr": acfg.lr}
+        rec["energies"][name] = r.energies["network"]
+        for kind, w in scored:
+            gt = ds.ground_truth(a, b, kind, rows=rows)
+            rec["errors"][kind][name] = float(100 * landmark_errors(r.refined[w], gt, geo_of(b)).mean())
+        with open(FLAGS.out, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+    print(f"{len(todo)} records added to {FLAGS.out}")
+
+
 def main(argv):
     cli.start(argv, FLAGS.cache_dir)
     from dfmjax import preflight
 
     preflight.check_required(FLAGS, "checkpoint", "data_root", "out")
+    if FLAGS.lever:
+        preflight.check_required(FLAGS, "base")
+        if not os.path.isfile(FLAGS.base):
+            raise preflight.problem("no such records file", "--base", FLAGS.base)
     import numpy as np
     from tqdm import tqdm
 
@@ -106,10 +171,11 @@ def main(argv):
         return geo[n]
 
     todo = [j for j in jobs if (j[1], j[2]) not in done]
+    if FLAGS.lever:
+        return lever_records(matcher, ds, todo, prep, geo_of, rows)
     for group, a, b in tqdm(todo, desc="pairs", file=sys.stderr):
         t0 = time.time()
-        scored = (("self_symmetry", "self_a"),) if group == "self" else (("direct", "direct_ab"),
-                                                                          ("symmetric", "symmetric_ab"))
+        scored = scored_maps(group)
         r = matcher.match_prepared(prep(a), prep(b), which=tuple(w for _, w in scored))
         t1 = time.time()
         rec = {"group": group, "source": a, "target": b, "checkpoint": FLAGS.checkpoint, "n_landmarks": FLAGS.n_landmarks,
