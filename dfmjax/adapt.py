@@ -32,11 +32,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from dfmjax.batching import ShapeBank, bank_from_meshes
+from dfmjax.cache import atomic_write_text
+from dfmjax.checkpoint import manager, save_checkpoint, write_config
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh
 from dfmjax.model import ModelConfig
-from dfmjax.train import (TrainingDiverged, commit_state, device_bank, make_bank_step, make_optimizer, pair_groups,
-                          step_pairs)
+from dfmjax.train import (
+    TrainingDiverged, commit_state, device_bank, make_bank_step, make_optimizer, pair_groups, step_pairs,
+)
 from dfmjax.train_config import TrainConfig
 from dfmjax.unsupervised import orientation_tensor
 
@@ -144,10 +147,12 @@ def adapt(model: ModelConfig, params, bank: ShapeBank, acfg: AdaptConfig = Adapt
 
 
 def adapt_meshes(model: ModelConfig, params, meshes: Sequence[Mesh], acfg: AdaptConfig = AdaptConfig(),
-                 progress: bool = False, use_cache: bool = True):
-    """:func:`adapt` on in-memory meshes (a pair or a collection); returns the adapted params."""
+                 progress: bool = False, use_cache: bool = True, return_losses: bool = False):
+    """:func:`adapt` on in-memory meshes (a pair or a collection); returns the adapted params
+    (with ``return_losses``: ``(params, (steps,) float32 losses)``)."""
     bank = bank_from_meshes(meshes, model, orient_fn=orientation_tensor, progress=progress, use_cache=use_cache)
-    return adapt(model, params, bank, acfg, progress=progress)[0]
+    params, losses = adapt(model, params, bank, acfg, progress=progress)
+    return (params, losses) if return_losses else params
 
 
 def save_adapted(workdir: str, model: ModelConfig, params, opt_state, acfg: AdaptConfig, source: str,
@@ -155,9 +160,6 @@ def save_adapted(workdir: str, model: ModelConfig, params, opt_state, acfg: Adap
     """Write an adapted checkpoint: a workdir that :class:`dfmjax.inference.Matcher` and
     ``experiments/evaluate.py`` load like any other, plus ``adapt.json`` (source checkpoint,
     settings, shapes adapted on, loss curve, wall time; no ground truth was read)."""
-    from dfmjax.cache import atomic_write_text
-    from dfmjax.checkpoint import manager, save_checkpoint, write_config
-
     write_config(workdir, adapt_train_config(model, acfg, data_root=data_root))
     mngr = manager(workdir)
     save_checkpoint(mngr, acfg.steps, params, opt_state)

@@ -44,8 +44,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dfmjax.batching import bank_from_meshes
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh
+from dfmjax.model import shape_features
+from dfmjax.unsupervised import UnsupervisedConfig, orientation_tensor, pair_terms, weighted_total
 
 __all__ = ["AlignConfig", "Alignment", "signed_permutations", "principal_frame", "global_candidates",
            "local_candidates", "rotation_angle_deg", "rotate_mesh", "search_rotation", "align_meshes", "RotatedDataset"]
@@ -174,8 +177,6 @@ def _check_model(model) -> None:
 @functools.lru_cache(maxsize=8)
 def _features(model):
     """The jitted ``(params, rec) -> (F1, F2)`` of the model."""
-    from dfmjax.model import shape_features
-
     return jax.jit(lambda params, rec: shape_features(params, model, rec))
 
 
@@ -183,9 +184,6 @@ def _features(model):
 def _scorer(model, loss_cfg):
     """The jitted ``(params, rec, ref_rec, ref_feats, rotations (C, 3, 3), key) -> (C,)``
     unsupervised losses of (rec rotated by each candidate, reference)."""
-    from dfmjax.model import shape_features
-    from dfmjax.unsupervised import UnsupervisedConfig, pair_terms, weighted_total
-
     ucfg = UnsupervisedConfig.from_items(loss_cfg)
 
     def score(params, rec, ref_rec, ref_feats, rotations, key):
@@ -250,9 +248,6 @@ def align_meshes(model, params, meshes: Sequence[Mesh], reference: Mesh, cfg: Al
     training set). Returns one :class:`Alignment` per mesh, in order; rotate with
     :func:`rotate_mesh`."""
     from tqdm import tqdm
-
-    from dfmjax.batching import bank_from_meshes
-    from dfmjax.unsupervised import orientation_tensor
 
     _check_model(model)
     if not meshes:

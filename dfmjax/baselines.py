@@ -59,9 +59,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dfmjax.batching import bucket
 from dfmjax.cache import cached_arrays, content_key
 from dfmjax.descriptors import wks_from_eig
 from dfmjax.mesh import Mesh
+from dfmjax.pointmaps import p2p_from_fmap
+from dfmjax.zoomout import zoomout
 
 __all__ = [
     "AxiomaticConfig",
@@ -451,8 +454,6 @@ class AxiomaticShape(NamedTuple):
 def prepare_shape(mesh: Mesh, basis, cfg: AxiomaticConfig = AxiomaticConfig(), use_cache: bool = True) -> AxiomaticShape:
     """Operators (cached) and the padded basis of one shape; ``basis`` needs
     ``max(k, k_descr, k_refine)`` eigenpairs."""
-    from dfmjax.batching import bucket
-
     K = max(cfg.k, cfg.k_refine)
     if basis.evecs.shape[1] < K:
         raise ValueError(f"basis has {basis.evecs.shape[1]} eigenpairs; {K} needed")
@@ -470,9 +471,6 @@ def prepare_shape(mesh: Mesh, basis, cfg: AxiomaticConfig = AxiomaticConfig(), u
 
 def _point_maps(C_ba, b: AxiomaticShape, a: AxiomaticShape, cfg: AxiomaticConfig, refine: bool):
     """``(raw p2p_ab, refined p2p_ab or None)`` (length n_a) from ``C_ba``."""
-    from dfmjax.pointmaps import p2p_from_fmap
-    from dfmjax.zoomout import zoomout
-
     C_ba = jnp.asarray(C_ba, jnp.float32)
     raw = np.asarray(p2p_from_fmap(C_ba, b.evecs, a.evecs, mask_a=b.mask))[: a.n].astype(np.int64)
     ref = None

@@ -31,9 +31,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dfmjax.cache import atomic_write_text
 from dfmjax.errors import CheckpointError, DfmError  # CheckpointError re-exported
 from dfmjax.pretrained import committed_steps, resolve_checkpoint  # committed_steps re-exported
+from dfmjax import cache, distributed as dist
+from dfmjax.batching import basis_size, preprocess_mesh, shape_record
+from dfmjax.cache import atomic_write_text
+from dfmjax.mesh import Mesh
+from dfmjax.model import init_params
 from dfmjax.train_config import TrainConfig
 
 __all__ = [
@@ -309,8 +313,6 @@ def param_shapes(tree) -> Dict[str, Tuple[int, ...]]:
 
 def _probe_mesh(n_min: int):
     """A unit icosphere with at least ``n_min + 2`` vertices (edge-midpoint subdivision)."""
-    from dfmjax.mesh import Mesh
-
     t = (1 + 5 ** 0.5) / 2
     v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
                   [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float)
@@ -335,10 +337,6 @@ def expected_param_shapes(model) -> Dict[str, Tuple[int, ...]]:
     Abstract (``jax.eval_shape``) initialisation on a small probe sphere, pre-processed
     into a throw-away cache (nothing is written to the user's cache).
     """
-    from dfmjax import cache
-    from dfmjax.batching import basis_size, preprocess_mesh, shape_record
-    from dfmjax.model import init_params
-
     mesh = _probe_mesh(basis_size(model))
     previous = cache.cache_dir() if cache._CACHE_DIR is not None else None
     with tempfile.TemporaryDirectory(prefix="dfmjax-probe-") as tmp:
@@ -409,8 +407,6 @@ def load_params(checkpoint: str) -> Tuple[TrainConfig, Any, int]:
     processes loads on one device); refuses weights that are not finite.
     """
     import orbax.checkpoint as ocp
-
-    from dfmjax import distributed as dist
 
     cfg, workdir, step = validate_checkpoint(checkpoint)
     step_dir = os.path.join(workdir, "checkpoints", str(step))

@@ -28,8 +28,11 @@ import time
 from absl import flags
 
 from dfmjax import cli, preflight
+from dfmjax.adapt import AdaptConfig, adapt, save_adapted
+from dfmjax.batching import build_bank
 from dfmjax.cli_match import resolve_checkpoint
 from dfmjax.datasets import ShapeDataset
+from dfmjax.unsupervised import orientation_tensor
 
 __all__ = ["define_flags", "check_flags", "main", "run"]
 
@@ -87,10 +90,6 @@ def main(argv) -> None:
         ds.mesh(n)  # every mesh checked before the work
     cfg, params, step = preflight.check_checkpoint(checkpoint)
     # imported here, not at the top: JAX's import takes seconds, and the flags come first
-    from dfmjax.adapt import AdaptConfig, adapt, save_adapted
-    from dfmjax.batching import build_bank
-    from dfmjax.unsupervised import orientation_tensor
-
     acfg = AdaptConfig(steps=FLAGS.steps, lr=FLAGS.lr, batch_pairs=FLAGS.batch_pairs, seed=FLAGS.seed,
                        pair_groups="" if FLAGS.pair_groups == "any" else FLAGS.pair_groups)
     t0 = time.time()

@@ -32,6 +32,13 @@ import os
 import sys
 from typing import Dict, List, Optional, Tuple
 
+from dfmjax import cli, cli_refine, match_run, preflight, pretrained
+from dfmjax.cache import atomic_write_text
+from dfmjax.evaluation import save_point_map
+from dfmjax.inference import Matcher
+from dfmjax.proxy import figure_mesh
+from dfmjax.viz import plot_color_transfer, vertex_colors, write_ply
+
 __all__ = ["define_flags", "resolve_checkpoint", "output_stems", "write_outputs", "main", "run"]
 
 
@@ -47,11 +54,7 @@ def define_flags() -> None:
                         ".xyz, .npy: dfmjax.point_cloud). Required.")
     flags.DEFINE_string("target", None, "Target mesh b. Required.")
     flags.DEFINE_string("out_dir", "matches", "Output folder.")
-    from dfmjax import cli_refine
-
     cli_refine.define_flags()  # --refinement, --candidates and the per-option flags, shared with every script
-    from dfmjax import match_run
-
     match_run.define_flags()  # --proxy, --proxy_above, --proxy_vertices, --quiet
     flags.DEFINE_integer("up_axis", 1, "Vertical axis of the meshes, for the figure (0 = x, 1 = y, 2 = z; FAUST_r: 1).")
     flags.DEFINE_bool("ply", True, "Also write the colour transfer as coloured PLY meshes.")
@@ -61,8 +64,6 @@ def resolve_checkpoint(value: str) -> str:
     """A ``--checkpoint`` value as a folder: a shipped model's name as its package folder, a path as
     is, once :func:`dfmjax.pretrained.resolve_checkpoint` (the one resolver) has checked it: a value
     that is neither is one error line naming ``--checkpoint``."""
-    from dfmjax import pretrained
-
     workdir, _, _ = pretrained.resolve_checkpoint(value)
     return workdir if pretrained.shipped_name(value) else value
 
@@ -105,9 +106,6 @@ def write_outputs(a, b, result, out_dir: str, stems: Optional[Tuple[str, str]] =
     Returns:
       ``{"maps": [...], "png": [...], "ply": [...]}``, the files written.
     """
-    from dfmjax.evaluation import save_point_map
-    from dfmjax.viz import plot_color_transfer, vertex_colors, write_ply
-
     sa, sb = stems or output_stems(a, b)
     written = {"maps": [], "png": [], "ply": []}
     maps = result.refined if result.refined else result.raw
@@ -121,8 +119,6 @@ def write_outputs(a, b, result, out_dir: str, stems: Optional[Tuple[str, str]] =
                            (f"{sa}.self_symmetry.txt", "self_a"), (f"{sb}.self_symmetry.txt", "self_b")):
             save_point_map(os.path.join(folder, fname), d[key])
             written["maps"].append(os.path.join(folder, fname))
-    from dfmjax.cache import atomic_write_text
-
     readme = os.path.join(out_dir, "README.txt")
     conf = "".join(f"  {n}: {c:.3f} (from the {result.chosen[n]} candidate)\n" for n, c in result.confidence.items())
     atomic_write_text(readme, (
@@ -135,8 +131,6 @@ def write_outputs(a, b, result, out_dir: str, stems: Optional[Tuple[str, str]] =
     written["maps"].append(readme)
     cb, ca = vertex_colors(b.vertices), vertex_colors(a.vertices)
     png = os.path.join(out_dir, f"{sa}__{sb}.png")
-    from dfmjax.proxy import figure_mesh
-
     fa, fb = figure_mesh(a), figure_mesh(b)  # a large mesh is drawn with its proxy's faces
     plot_color_transfer(png, [
         (fb, cb, f"{sb} (target)"),
@@ -166,20 +160,14 @@ def main(argv) -> None:
     """The command (absl ``main``; flags from :func:`define_flags`)."""
     from absl import flags
 
-    from dfmjax import cli, preflight
-
     FLAGS = flags.FLAGS
     cli.start(argv)
     # 1. flags and the output folder, before reading anything
     preflight.check_required(FLAGS, "checkpoint", "source", "target")
     preflight.check_int("--up_axis", FLAGS.up_axis, 0, 2, why="0 = x, 1 = y, 2 = z")
-    from dfmjax import cli_refine
-
     kw = cli_refine.checked_kwargs(FLAGS, FLAGS.checkpoint)
     rc = kw.get("refinement")
     k_refine, refine_step, refine_samples = (rc.k_end, rc.step, rc.n_samples) if rc is not None else (0, 1, 0)
-    from dfmjax import match_run
-
     match_run.check_flags(FLAGS)  # --proxy_above, --proxy_vertices
     preflight.check_output_dir(FLAGS.out_dir, "--out_dir")
     # 2. the meshes, then the checkpoint against its config, then the meshes against the model
@@ -211,8 +199,6 @@ def main(argv) -> None:
     if sa != a.name:
         print(f"note: source and target are both named {a.name!r}: writing {sa}.* and {sb}.*", file=sys.stderr)
     # 3. the work
-    from dfmjax.inference import Matcher
-
     matcher = Matcher(cfg.model, params, **kw)
     print(f"{FLAGS.checkpoint}: {cli_refine.describe(kw)}", file=sys.stderr, flush=True)
     r = match_run.run_match(matcher, a, b, proxy=proxy, progress=progress)  # stage lines, pair cache
@@ -226,7 +212,5 @@ def main(argv) -> None:
 
 def run() -> None:
     """Entry point of the installed ``dfmjax-match`` command."""
-    from dfmjax import cli
-
     define_flags()
     cli.run(main)

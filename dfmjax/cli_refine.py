@@ -13,7 +13,7 @@ from typing import Dict
 
 from absl import flags
 
-from dfmjax import pretrained
+from dfmjax import preflight, pretrained
 from dfmjax.candidates import CandidateConfig
 from dfmjax.refine import PRESETS, RefineConfig, preset
 
@@ -82,8 +82,6 @@ def matcher_kwargs(FLAGS, checkpoint: str) -> Dict:
 def checked_kwargs(FLAGS, checkpoint: str) -> Dict:
     """:func:`matcher_kwargs` after checking each shared flag's value: bad input is one
     :func:`dfmjax.preflight.problem` naming the flag (no JAX, nothing read)."""
-    from dfmjax import preflight
-
     for flag, lo, why in (("k_refine", 0, "0 turns refinement off"), ("refine_samples", 0, "0 iterates on every vertex"),
                           ("refine_step", 1, None)):
         if getattr(FLAGS, flag) is not None:

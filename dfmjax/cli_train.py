@@ -55,10 +55,13 @@ from typing import Optional, Sequence, Tuple
 
 from absl import flags
 
-from dfmjax import cli, preflight
+from dfmjax import cli, distributed, preflight
 from dfmjax.batching import bucket
+from dfmjax.checkpoint import committed_steps
 from dfmjax.datasets import ShapeDataset
 from dfmjax.errors import DfmError
+from dfmjax.evaluation import make_validation_fn
+from dfmjax.train import train, workdir_state
 
 __all__ = ["define_flags", "build_config", "pair_bytes_lower_bound", "available_memory", "check_batch_memory",
            "held_back_note", "remove_unfinished_run", "main", "run"]
@@ -216,11 +219,6 @@ def main(argv) -> None:
     cli.start(argv, FLAGS.cache_dir)
     _check_flags()
     # imported here, not at the top: JAX's import takes seconds, and the flags come first
-    from dfmjax import distributed
-    from dfmjax.checkpoint import committed_steps
-    from dfmjax.evaluation import make_validation_fn
-    from dfmjax.train import train, workdir_state
-
     distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)  # before any JAX use
     # 2. the config, the workdir's run, the data and the batch: still before any pre-processing
     cfg = build_config()

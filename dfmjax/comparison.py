@@ -21,6 +21,8 @@ import numpy as np
 
 from dfmjax import baselines as bl
 from dfmjax.cache import atomic_save_npz, atomic_write_text
+from dfmjax.evaluation import evaluate
+from dfmjax.inference import Matcher
 from dfmjax.metrics import landmark_errors
 from dfmjax.reporting import code_key, item_name
 
@@ -51,9 +53,6 @@ def evaluate_learned(workdir: str, step: int, ds, pairs: Sequence[Tuple[str, str
     cached as a whole under ``<workdir>/reproduce/`` keyed by the step, the pairs, the geodesics,
     the dataset root and :func:`dfmjax.reporting.code_key`. Returns the evaluation result with
     ``_landmark_errors`` (per-landmark errors, for curves)."""
-    from dfmjax.evaluation import evaluate
-    from dfmjax.inference import Matcher
-
     key = _key({"step": step, "pairs": pairs, "geodesics": geodesics, "root": ds.root, "code": code_key(), "v": 2})
     base = os.path.join(workdir, "reproduce", f"learned_{key}")
     if os.path.isfile(base + ".json") and os.path.isfile(base + ".npz"):

@@ -22,14 +22,18 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import jax
 import numpy as np
 
+from dfmjax.scoring import load_point_map  # re-exported: the point-map reader lives there
+from dfmjax import distributed as dist
 from dfmjax.batching import build_bank
+from dfmjax.cache import atomic_write_text
 from dfmjax.datasets import ShapeDataset, landmark_subset
 from dfmjax.errors import DfmError
 from dfmjax.geodesic import GeodesicDistances
 from dfmjax.metrics import landmark_errors
-from dfmjax.scoring import load_point_map  # re-exported: the point-map reader lives there
+from dfmjax.refine import RefineConfig
 from dfmjax.train_step import make_loss_fn
 from dfmjax.unsupervised import orientation_tensor
+from dfmjax.viz import plot_cumulative_curves
 
 __all__ = ["evaluate", "write_results", "curve_paths", "make_validation_fn", "make_label_free_validation_fn",
            "validation_pairs", "save_point_map", "load_point_map"]
@@ -37,16 +41,12 @@ __all__ = ["evaluate", "write_results", "curve_paths", "make_validation_fn", "ma
 
 def save_point_map(path: str, p2p: np.ndarray) -> None:
     """One 0-based integer per line (docs/method.md), written atomically."""
-    from dfmjax.cache import atomic_write_text
-
     atomic_write_text(path, "\n".join(map(str, np.asarray(p2p, np.int64).ravel().tolist())) + "\n")
 
 
 def _refinement_key(matcher) -> Dict:
     """The matcher's refinement in the records' key, when it is not the paper's ZoomOut (the
     default leaves the key as before, so records of earlier runs stay valid)."""
-    from dfmjax.refine import RefineConfig
-
     rc = getattr(matcher, "refinement", None)
     key = {} if rc is None or rc == RefineConfig(k_end=rc.k_end, step=rc.step) else {"refinement": rc.record()}
     if getattr(matcher, "readout_feature_weight", 0.0):
@@ -115,8 +115,6 @@ def evaluate(
     finite (the pairs scored before it keep their records).
     """
     from tqdm import tqdm
-
-    from dfmjax import distributed as dist
 
     t0 = time.time()
     pairs = [tuple(p) for p in pairs]
@@ -256,9 +254,6 @@ def write_results(res: Dict, out: str, title: str, written: Optional[List[str]] 
     Returns the PNG paths.
     """
     import json
-
-    from dfmjax.cache import atomic_write_text
-    from dfmjax.viz import plot_cumulative_curves
 
     written = [] if written is None else written
     lm = res.pop("_landmark_errors")

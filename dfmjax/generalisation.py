@@ -29,6 +29,8 @@ import json
 import os
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
+from dfmjax.datasets import read_pairs
+from dfmjax.errors import DfmError
 from dfmjax.reporting import markdown_table
 
 __all__ = ["SETS", "RIGID_SETS", "canonical", "cycle_pairs", "set_pairs", "cell", "within", "markdown"]
@@ -58,9 +60,6 @@ def cycle_pairs(sources: Sequence[str], candidates: Sequence[Tuple[str, str]]) -
 
 def set_pairs(name: str, dataset, subset: str = "cycle", pairs_file: Optional[str] = None) -> List[Tuple[str, str]]:
     """The pairs a set scores (module docstring). ``pairs_file``: the stress set's ``pairs.txt``."""
-    from dfmjax.datasets import read_pairs
-    from dfmjax.errors import DfmError
-
     if subset not in ("cycle", "all"):
         raise DfmError(f"unknown pair subset {subset!r}: expected 'cycle' or 'all'")
     if name == "horse15":

@@ -25,15 +25,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dfmjax import baselines
+from dfmjax import baselines, proxy as proxies
+from dfmjax.adapt import AdaptConfig, adapt_meshes
+from dfmjax.alignment import AlignConfig, align_meshes, rotate_mesh
 from dfmjax.batching import basis_size, bucket, pad_sizes, preprocess_mesh, unit_area_basis
-from dfmjax.candidates import KINDS, CandidateConfig, axiomatic_fmaps, kind_of, select
+from dfmjax.candidates import CandidateConfig, KINDS, axiomatic_fmaps, kind_of, select
+from dfmjax.checkpoint import load_params
+from dfmjax.errors import DfmError
 from dfmjax.fmaps import SixMaps, six_fmaps
 from dfmjax.map_energy import PairGeometry, pair_geometry
 from dfmjax.mesh import Mesh
-from dfmjax.orientation import orient_mesh
 from dfmjax.model import ModelConfig, shape_descriptors, shape_features, shape_record
+from dfmjax.orientation import orient_mesh
+from dfmjax.partial import warn_if_partial
 from dfmjax.pointmaps import p2p_from_fmap
+from dfmjax.pretrained import checkpoint_path, matcher_defaults
 from dfmjax.refine import P2P_SPEC, PRESETS, RefineConfig, needed_maps, refine_six
 from dfmjax.surface import farthest_point_sample
 
@@ -89,8 +95,6 @@ class MatchResult:
 
 def _check_finite(name_a: str, name_b: str, maps, refined_ok) -> None:
     """NaN/inf in a functional map makes every point map garbage: an error naming the pair."""
-    from dfmjax.errors import DfmError
-
     bad = [f for f, m in zip(SixMaps._fields, maps) if not bool(jnp.isfinite(m).all())]
     bad += [f"ZoomOut-refined {n}" for n, ok in refined_ok.items() if not bool(ok)]
     if bad:
@@ -139,6 +143,7 @@ class Matcher:
                  readout_feature_weight: float = 0.0, candidates: Optional[CandidateConfig] = None):
         self.model = model
         self.params = params
+        self.adapt_losses = None  # set on the matcher that :meth:`adapted` returns
         self.candidates = candidates
         base = refinement or RefineConfig()
         # k_refine / zoomout_step are shorthands for refinement's k_end / step: never a silent override
@@ -170,8 +175,6 @@ class Matcher:
     @classmethod
     def from_checkpoint(cls, path: str, **kw) -> "Matcher":
         """Load the latest (or the given ``checkpoints/<step>``) checkpoint of a training workdir."""
-        from dfmjax.checkpoint import load_params
-
         cfg, params, _ = load_params(path)
         return cls(cfg.model, params, **kw)
 
@@ -183,8 +186,6 @@ class Matcher:
 
         The model's validated defaults (:func:`dfmjax.pretrained.matcher_defaults`: its refinement,
         candidates and read-out) apply unless ``kw`` names them."""
-        from dfmjax.pretrained import checkpoint_path, matcher_defaults
-
         return cls.from_checkpoint(checkpoint_path(name), **{**matcher_defaults(name), **kw})
 
     # ---- per shape ------------------------------------------------------------------------
@@ -356,15 +357,14 @@ class Matcher:
         the unsupervised loss (test-time adaptation, :mod:`dfmjax.adapt`; no ground truth).
 
         ``adapt``: the number of steps, or a :class:`dfmjax.adapt.AdaptConfig`. This
-        matcher is left as it is; the new one shares its compiled functions."""
+        matcher is left as it is; the new one shares its compiled functions, and its
+        ``adapt_losses`` holds the ``(steps,)`` loss curve."""
         import copy
-
-        from dfmjax.adapt import AdaptConfig, adapt_meshes
 
         acfg = adapt if isinstance(adapt, AdaptConfig) else AdaptConfig(steps=adapt)
         new = copy.copy(self)
-        new.params = adapt_meshes(self.model, self.params, [orient_mesh(m) for m in meshes], acfg,
-                                  progress=progress, use_cache=self.use_cache)
+        new.params, new.adapt_losses = adapt_meshes(self.model, self.params, [orient_mesh(m) for m in meshes], acfg,
+                                                    progress=progress, use_cache=self.use_cache, return_losses=True)
         return new
 
     def aligned(self, meshes: Sequence[Mesh], reference: Mesh, config=None) -> Tuple[List[Mesh], list]:
@@ -373,8 +373,6 @@ class Matcher:
         alignments)``. ``reference``: a shape posed like the training set; ``config``: an
         :class:`dfmjax.alignment.AlignConfig`. Vertex order is kept, so point maps between
         the rotated meshes are point maps between the given ones."""
-        from dfmjax.alignment import AlignConfig, align_meshes, rotate_mesh
-
         meshes = [orient_mesh(m) for m in meshes]
         found = align_meshes(self.model, self.params, meshes, orient_mesh(reference), config or AlignConfig(),
                              use_cache=self.use_cache)
@@ -398,8 +396,6 @@ class Matcher:
         A shape with an open boundary or much less area than its partner is reported by a
         :class:`dfmjax.partial.PartialShapeWarning`; a point cloud (no faces) is matched on its
         robust Laplacian (:mod:`dfmjax.point_cloud`)."""
-        from dfmjax import proxy as proxies
-
         large = proxies.resolve(proxy, mesh_a, mesh_b)
         if large is not None:  # alignment and adaptation run on the proxies
             return proxies.match_large(self, mesh_a, mesh_b, which, refine, adapt, align_to, large)
@@ -407,8 +403,6 @@ class Matcher:
             mesh_a, mesh_b = self.aligned([mesh_a, mesh_b], align_to)[0]
         if adapt:
             return self.adapted([mesh_a, mesh_b], adapt).match(mesh_a, mesh_b, which, refine, proxy=False)
-        from dfmjax.partial import warn_if_partial
-
         warn_if_partial(mesh_a, mesh_b)  # an open boundary or much less area: a PartialShapeWarning
         return self.match_prepared(self.prepare(mesh_a), self.prepare(mesh_b), which, refine)
 

@@ -18,8 +18,11 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from dfmjax.cache import content_key
-from dfmjax.progress import Progress
+from dfmjax import preflight, proxy as proxies
+from dfmjax.cache import atomic_save_npz, cache_dir, content_key, enable_compilation_cache, load_npz
+from dfmjax.codekey import code_key
+from dfmjax.fmaps import SixMaps
+from dfmjax.progress import Progress, format_seconds
 
 __all__ = ["staged_match", "run_match", "pair_key", "save_result", "load_result"]
 
@@ -67,8 +70,6 @@ def _params_key(params) -> str:
 def pair_key(matcher, mesh_a, mesh_b, which, refine: bool, proxy_cfg) -> str:
     """The pair cache's key: both meshes (vertices, faces, name), the weights, every setting of
     the matcher, the proxy settings and the code of the modules that compute a match."""
-    from dfmjax.codekey import code_key
-
     settings = {name: repr(getattr(matcher, name, None)) for name in
                 ("model", "refinement", "candidates", "k_refine", "zoomout_step", "quantum",
                  "readout_feature_weight")}
@@ -80,8 +81,6 @@ def pair_key(matcher, mesh_a, mesh_b, which, refine: bool, proxy_cfg) -> str:
 
 def save_result(path: str, result) -> None:
     """A :class:`~dfmjax.inference.MatchResult` as one ``.npz`` (atomically)."""
-    from dfmjax.cache import atomic_save_npz
-
     arrays = {f"fmaps/{f}": np.asarray(v) for f, v in zip(result.fmaps._fields, result.fmaps)}
     for part in ("raw", "refined", "readout"):
         for name, v in getattr(result, part).items():
@@ -97,8 +96,6 @@ def save_result(path: str, result) -> None:
 def load_result(path: str):
     """The :class:`~dfmjax.inference.MatchResult` saved by :func:`save_result`, or ``None`` when
     the file is missing or unreadable."""
-    from dfmjax.cache import load_npz
-    from dfmjax.fmaps import SixMaps
     from dfmjax.inference import MatchResult
 
     z = load_npz(path, expect=("meta",))
@@ -137,8 +134,6 @@ def run_match(matcher, mesh_a, mesh_b, which: Optional[Sequence[str]] = None, re
     written when ``pair_cache`` and the matcher's ``use_cache``)."""
     import os
 
-    from dfmjax import proxy as proxies
-    from dfmjax.cache import cache_dir
     from dfmjax.inference import POINT_MAPS
 
     progress = progress or Progress(False)
@@ -169,8 +164,6 @@ def define_flags() -> None:
     """``dfmjax-match``'s flags for large meshes and progress (once)."""
     from absl import flags
 
-    from dfmjax import proxy as proxies
-
     if "proxy" in flags.FLAGS:
         return
     flags.DEFINE_enum("proxy", "auto", ["auto", "on", "off"], "Match large meshes through proxies of about "
@@ -184,8 +177,6 @@ def define_flags() -> None:
 
 def check_flags(FLAGS) -> None:
     """The large-mesh flags, with the other flags: before anything is read."""
-    from dfmjax import preflight
-
     preflight.check_int("--proxy_above", FLAGS.proxy_above, 0)
     preflight.check_int("--proxy_vertices", FLAGS.proxy_vertices, 1000, why="the network and its refinement "
                         "were tuned on 5,000-vertex shapes")
@@ -197,10 +188,6 @@ def plan(FLAGS, mesh_a, mesh_b, kw, load_s: Optional[float] = None) -> "tuple":
     memory is refused first (:func:`dfmjax.proxy.check_fits`: one error line); then, unless
     ``--quiet``, the loading stage's line (``load_s``: its time) and the estimate line. Turns on
     the persistent compilation cache (:func:`dfmjax.cache.enable_compilation_cache`)."""
-    from dfmjax import proxy as proxies
-    from dfmjax.cache import enable_compilation_cache
-    from dfmjax.progress import format_seconds
-
     option = {"off": False, "on": proxies.ProxyConfig(above=0, n_vertices=FLAGS.proxy_vertices),
               "auto": proxies.ProxyConfig(above=FLAGS.proxy_above, n_vertices=FLAGS.proxy_vertices)}[FLAGS.proxy]
     cfg = proxies.resolve(option, mesh_a, mesh_b)

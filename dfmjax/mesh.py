@@ -15,6 +15,7 @@ from typing import Optional, Tuple
 import numpy as np
 import scipy.sparse as sp
 
+from dfmjax.cache import atomic_write_text
 from dfmjax.errors import MeshError
 
 __all__ = [
@@ -521,8 +522,6 @@ def load_mesh(path: str, validate: bool = True, name: Optional[str] = None) -> M
 
 def save_off(path: str, mesh: Mesh) -> None:
     """Write a mesh as OFF, atomically (a temporary file renamed into place)."""
-    from dfmjax.cache import atomic_write_text
-
     lines = ["OFF", f"{mesh.n_vertices} {mesh.n_faces} 0"]
     lines += [f"{x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.vertices]
     lines += [f"3 {a} {b} {c}" for a, b, c in mesh.faces]

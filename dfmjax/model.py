@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dfmjax.batching import shape_record  # noqa: F401 - re-exported (the data layer builds records)
+from dfmjax.errors import DfmError
 from dfmjax.features import backbone_spec
 from dfmjax.fmaps import SixMaps, project_with_pinv, six_fmaps, spectral_projection
 
@@ -65,8 +66,6 @@ class ModelConfig:
     branches: str = "independent"
 
     def __post_init__(self):
-        from dfmjax.errors import DfmError
-
         if self.branches not in BRANCHES:
             raise DfmError(f"unknown branches {self.branches!r}: expected one of {', '.join(BRANCHES)}")
         if self.branches == "mirror":
@@ -83,8 +82,6 @@ class ModelConfig:
         """The backbone's config dataclass; ``("preset", name)`` starts from one of the
         backbone's registered presets (e.g. ``"cpu"``, ``"paper"``) and the other entries
         override it (:func:`dfmjax.features.register_backbone` declares both)."""
-        from dfmjax.errors import DfmError
-
         spec = backbone_spec(self.backbone)
         cls = spec.config_class
         fields = dict(self.backbone_cfg)

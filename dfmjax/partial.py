@@ -39,6 +39,8 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from dfmjax.mesh import Mesh, edge_graph, face_areas, total_area, unique_edges
+from dfmjax.perturb.surgery import _remove_faces
+from dfmjax.point_cloud import is_point_cloud, point_cloud_area
 
 __all__ = [
     "AREA_RATIO",
@@ -80,8 +82,6 @@ class ShapeExtent:
 
 def shape_extent(shape: Mesh) -> ShapeExtent:
     """:class:`ShapeExtent` of a mesh, or of a point cloud (area from its robust Laplacian, no boundary)."""
-    from dfmjax.point_cloud import is_point_cloud, point_cloud_area
-
     if is_point_cloud(shape):
         return ShapeExtent(shape.name, point_cloud_area(shape), 0, 0, 0.0, point_cloud=True)
     edges, counts = unique_edges(shape.faces)
@@ -136,8 +136,6 @@ def cut_ball(mesh: Mesh, centre: int, area_fraction: float, name: Optional[str] 
 
     Returns ``(cut mesh, kept)``: ``kept (n_new,) int64`` is the old index of every new vertex
     (so a landmark at old vertex ``i`` is at ``searchsorted(kept, i)`` when ``i`` is kept)."""
-    from dfmjax.perturb.surgery import _remove_faces
-
     v, f = mesh.vertices, mesh.faces
     d = csgraph.dijkstra(edge_graph(v, f), indices=int(centre))
     fd = d[f].max(axis=1)  # a face goes when all its vertices are inside the ball

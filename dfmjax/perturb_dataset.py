@@ -54,10 +54,12 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from dfmjax import perturb as P
 from dfmjax.cache import atomic_write_text, load_json
 from dfmjax.datasets import GroundTruth, ShapeDataset, mask_text, read_mask, vts_text
 from dfmjax.errors import DfmError
 from dfmjax.mesh import save_off
+from dfmjax.metrics import landmark_errors
 
 __all__ = [
     "MANIFEST",
@@ -161,8 +163,6 @@ def write_perturbed_dataset(
       The absolute ``out_root``.
     """
     from tqdm import tqdm
-
-    from dfmjax import perturb as P
 
     src = ShapeDataset(src_root)
     out_root = os.path.abspath(out_root)
@@ -289,6 +289,4 @@ def masked_landmark_errors(p2p_ab: np.ndarray, dataset: ShapeDataset, src: str, 
     """Per-landmark normalised geodesic errors ``(K,) float64`` (NOT x100) of the point map
     ``p2p_ab`` (``(n_src,)`` indices into ``tgt``) on the rows real on both shapes (and in
     ``rows`` when given); ``geo_b``: a :class:`dfmjax.geodesic.GeodesicDistances` of the target."""
-    from dfmjax.metrics import landmark_errors
-
     return landmark_errors(p2p_ab, masked_ground_truth(dataset, src, tgt, kind, rows), geo_b)

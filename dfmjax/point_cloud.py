@@ -47,9 +47,16 @@ from typing import Dict, Optional
 import numpy as np
 import scipy.sparse as sp
 
+from dfmjax.batching import _check_mesh_fits, bucket, pad_sizes
 from dfmjax.cache import cached_arrays, content_key
 from dfmjax.errors import DfmError, MeshError
-from dfmjax.mesh import MAX_COORDINATE, MIN_EXTENT, Mesh, check_input_file
+from dfmjax.features import diffusionnet as dn
+from dfmjax.features.operators import gradient_operator, knn_edges, tangent_frames
+from dfmjax.map_energy import PairGeometry
+from dfmjax.mesh import MAX_COORDINATE, MIN_EXTENT, Mesh, check_input_file, load_mesh
+from dfmjax.model import shape_record
+from dfmjax.spectral import Basis, arpack_start, canonical_k, check_basis_fits
+from dfmjax.surface import farthest_point_sample
 
 __all__ = [
     "POINT_EXTENSIONS",
@@ -212,8 +219,6 @@ def load_points(path: str, validate: bool = True, name: Optional[str] = None) ->
 def load_shape(path: str, validate: bool = True, name: Optional[str] = None) -> Mesh:
     """A mesh (``.off``/``.obj``/``.ply`` with faces: :func:`dfmjax.mesh.load_mesh`) or a point cloud
     (a ``.ply`` without faces, ``.xyz``/``.pts``/``.txt``/``.npy``: :func:`load_points`)."""
-    from dfmjax.mesh import load_mesh
-
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
     if ext in POINT_EXTENSIONS:
@@ -304,8 +309,6 @@ def local_triangles(points: np.ndarray, normals: np.ndarray, k: int = LAPLACIAN_
     has it: a triangle soup)."""
     from scipy.spatial import Delaunay, QhullError, cKDTree
 
-    from dfmjax.features.operators import tangent_frames
-
     p = np.asarray(points, np.float64)
     n = len(p)
     k = int(min(k, n - 1))
@@ -361,8 +364,6 @@ def _basis_arrays(points: np.ndarray, k: int, method: str) -> Dict[str, np.ndarr
     import scipy.sparse.linalg as sla
     from threadpoolctl import threadpool_limits
 
-    from dfmjax.spectral import arpack_start
-
     # repeated points (FAUST_r's meshes have a few) share one Laplacian row; each copy gets its
     # share of the mass and the same eigenvector entries, so the basis stays mass-orthonormal
     uniq, inv, counts = np.unique(np.asarray(points, np.float64), axis=0, return_inverse=True, return_counts=True)
@@ -397,8 +398,6 @@ def _area_key(p: np.ndarray, method: str) -> str:
 
 
 def _cached_basis(points: np.ndarray, k: int, use_cache: bool, method: str) -> Dict[str, np.ndarray]:
-    from dfmjax.spectral import canonical_k
-
     p = np.ascontiguousarray(points, np.float64)
     kc = max(int(k), min(canonical_k(k), len(p) - 1))
 
@@ -418,8 +417,6 @@ def point_cloud_basis(points, k: int, use_cache: bool = True, method: Optional[s
     content (a multiple of 64 of at least 128 pairs is computed once and truncated).
     ``points``: ``(n, 3)`` or a point-cloud :class:`~dfmjax.mesh.Mesh`; ``method``: default
     :data:`LAPLACIAN`."""
-    from dfmjax.spectral import Basis, check_basis_fits
-
     shape = points if isinstance(points, Mesh) else faceless(points)
     check_basis_fits(shape, k)
     out = _cached_basis(shape.vertices, k, use_cache, method or LAPLACIAN)
@@ -444,8 +441,6 @@ def point_cloud_operators(points_unit: np.ndarray, k_nn: int = GRADIENT_NEIGHBOU
                           use_cache: bool = True) -> Dict[str, np.ndarray]:
     """Outward normals, tangent frames and the kNN gradient operator of (unit-area) points, cached
     (neighbours across a gap left out, as for the Laplacian: :func:`_compatible`)."""
-    from dfmjax.features.operators import gradient_operator, knn_edges, tangent_frames
-
     p = np.ascontiguousarray(points_unit, np.float64)
 
     def compute():
@@ -473,8 +468,6 @@ def point_cloud_inputs(shape: Mesh, backbone_cfg, basis, use_cache: bool = True)
     """DiffusionNet's unpadded inputs of a point cloud (the keys of a mesh's, :mod:`dfmjax.features.diffusionnet`):
     unit-area centred positions, the basis's first ``k_eig`` pairs, WKS from them, the outward
     frames and the kNN gradient (:func:`point_cloud_operators`)."""
-    from dfmjax.features import diffusionnet as dn
-
     if not isinstance(backbone_cfg, dn.DiffusionNetConfig):
         raise DfmError(f"{shape.name}: point clouds are matched with a DiffusionNet model (its point-cloud "
                        f"operators); this model's backbone is {type(backbone_cfg).__name__}")
@@ -491,8 +484,6 @@ def point_cloud_inputs(shape: Mesh, backbone_cfg, basis, use_cache: bool = True)
 def point_cloud_geometry(shape: Mesh, basis, k: int, use_cache: bool = True):
     """The :class:`~dfmjax.map_energy.PairGeometry` of a point cloud: unit-area positions, no edges
     (``edge_stretch`` is 0), the basis's mass and first ``k`` pairs."""
-    from dfmjax.map_energy import PairGeometry
-
     xyz = unit_points(shape, basis, use_cache)
     mass = np.asarray(basis.mass, np.float64)
     normals = point_cloud_operators(xyz, use_cache=use_cache)["normals"] * mass[:, None]  # area-weighted
@@ -507,10 +498,6 @@ def prepare_point_cloud(matcher, shape: Mesh):
     :class:`~dfmjax.inference.PreparedShape` (a dict; the matcher builds the record), the same
     padded record and eigenbasis as a mesh's, from the point-cloud Laplacian and the estimated
     normals; no axiomatic candidate."""
-    from dfmjax.batching import _check_mesh_fits, bucket, pad_sizes
-    from dfmjax.model import shape_record
-    from dfmjax.surface import farthest_point_sample
-
     validate_points(shape)
     _check_mesh_fits(shape, matcher.model, matcher._k_basis)
     mod, n = matcher._mod, shape.n_vertices

@@ -13,8 +13,11 @@ import os
 import tempfile
 from typing import Iterable, Optional, Sequence, Tuple
 
-from dfmjax.errors import DfmError
 from dfmjax.pretrained import resolve_checkpoint  # re-exported: the one resolver of a --checkpoint value
+from dfmjax.batching import basis_size
+from dfmjax.checkpoint import load_params, read_config
+from dfmjax.errors import DfmError
+from dfmjax.zoomout import zoomout_flops
 
 __all__ = [
     "check_required",
@@ -141,8 +144,6 @@ def check_refinement(k_refine: int, k: int, step: int, step_flag: str) -> None:
 # ---- meshes against the model ---------------------------------------------------------------
 def basis_need(model, k_refine: int = 0) -> Tuple[int, str]:
     """Eigenpairs a matcher computes per shape (so the least vertex count) and what asks for them."""
-    from dfmjax.batching import basis_size
-
     k_eig = int(getattr(model.backbone_config(), "k_eig", 0) or 0)
     parts = [f"the model's k={model.k}"] + ([f"the backbone's k_eig={k_eig}"] if k_eig else [])
     if k_refine:
@@ -168,8 +169,6 @@ def checkpoint_config(path: str, flag: str = "--checkpoint"):
     that need only the config (basis sizes against the meshes) come before the seconds that
     :func:`check_checkpoint` takes."""
     workdir, _, _ = resolve_checkpoint(path, flag)
-    from dfmjax.checkpoint import read_config
-
     return read_config(workdir)
 
 
@@ -181,8 +180,6 @@ def check_checkpoint(path: str, flag: str = "--checkpoint"):
     Returns ``(TrainConfig, params, step)``.
     """
     _, step_dir, _ = resolve_checkpoint(path, flag)
-    from dfmjax.checkpoint import load_params
-
     return load_params(step_dir)
 
 
@@ -194,8 +191,6 @@ ZOOMOUT_FLOPS_PER_S = 1.38e11
 
 def zoomout_seconds(sizes: Sequence[Tuple[int, int]], k: int, k_end: int, step: int) -> float:
     """Estimated ZoomOut time of point maps between shapes of ``(n_src, n_tgt)`` vertices."""
-    from dfmjax.zoomout import zoomout_flops
-
     if k_end <= k:
         return 0.0
     return sum(zoomout_flops(a, b, k, k, k_end, step) for a, b in sizes) / ZOOMOUT_FLOPS_PER_S

@@ -18,6 +18,8 @@ import sys
 import time
 from typing import Iterator, List, Optional, TextIO, Tuple
 
+from dfmjax.cache import recording
+
 __all__ = ["Progress", "format_seconds", "cache_note"]
 
 
@@ -62,8 +64,6 @@ class Progress:
         """Announce ``what``, run the block, then print its time and cache use. The block may
         set ``info["note"]`` (yielded dict) to add to the closing line (e.g. ``"from the pair
         cache"``)."""
-        from dfmjax.cache import recording
-
         info = {"note": note}
         if self.enabled:
             self.line(f"{what} ...")

@@ -48,7 +48,11 @@ import numpy as np
 
 from dfmjax.cache import cached_arrays, content_key
 from dfmjax.errors import DfmError
-from dfmjax.mesh import Mesh, edge_graph, unique_edges
+from dfmjax.mesh import Mesh, edge_graph, unique_edges, vertex_fans, vertex_normals
+from dfmjax.progress import Progress, format_seconds
+from dfmjax.refine import P2P_SPEC
+from dfmjax.remesh import _Editable
+from dfmjax.surface import _closest_on_triangles, _vertex_face_table
 
 __all__ = ["PROXY_ABOVE", "PROXY_VERTICES", "ProxyConfig", "Proxy", "build_proxy", "lift_map", "uses_proxy",
            "match_large", "figure_mesh", "resolve", "proxy_of", "lift_result", "Estimate", "estimate", "estimate_line", "check_fits", "available_memory"]
@@ -237,8 +241,6 @@ def _clean(tri: np.ndarray, m: int) -> np.ndarray:
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    from dfmjax.mesh import vertex_fans
-
     good = np.zeros(m, bool)
     if len(tri) == 0:
         return good
@@ -265,8 +267,6 @@ _RELAX = 3
 
 def _project(fv, ff, tree, table, x):
     """Nearest points of ``x`` on the triangles around their nearest vertex of ``(fv, ff)``."""
-    from dfmjax.surface import _closest_on_triangles
-
     _, nv = tree.query(x)
     fan = table[nv]
     rows, cols = np.nonzero(fan >= 0)
@@ -285,10 +285,6 @@ def _project(fv, ff, tree, table, x):
 def _relax(pv, pf, fv, ff, tree, iters: int):
     """``iters`` rounds of Delaunay flips (:mod:`dfmjax.remesh`) and a tangential Laplacian step
     projected back onto the surface ``(fv, ff)``; the winding is kept."""
-    from dfmjax.mesh import vertex_normals
-    from dfmjax.remesh import _Editable
-    from dfmjax.surface import _vertex_face_table
-
     table = _vertex_face_table(len(fv), ff)
     for _ in range(iters):
         ed = _Editable(pv, pf)
@@ -393,8 +389,6 @@ _PLANS: Dict[Tuple[int, int], tuple] = {}
 
 def _plan(full: Mesh, proxy: Proxy, chunk: int = 65536) -> _LiftPlan:
     """Where each full vertex lies on the proxy: the nearest triangle of its region's fan."""
-    from dfmjax.surface import _closest_on_triangles, _vertex_face_table
-
     ck = (id(full.vertices), id(proxy.region))
     got = _PLANS.get(ck)
     if got is not None and got[0] is full.vertices and got[1] is proxy.region:  # the cache holds both
@@ -510,8 +504,6 @@ def lift_result(result, full_a: Mesh, full_b: Mesh, pa: Proxy, pb: Proxy, mode: 
     full vertex takes its proxy vertex's image; a kept candidate's entry is its refined map, so
     ``candidates[chosen[n]][n] == refined[n]`` holds as it does without proxies). ``fmaps``,
     ``confidence``, ``chosen`` and ``energies`` stay those of the proxies."""
-    from dfmjax.refine import P2P_SPEC
-
     full = {"a": (full_a, pa), "b": (full_b, pb)}
     memo: Dict[Tuple[str, str, bytes], np.ndarray] = {}
 
@@ -541,8 +533,6 @@ def match_large(matcher, mesh_a: Mesh, mesh_b: Mesh, which: Sequence[str] = None
     lines (default: silent); ``warn_partial``: warn of a partial shape as :meth:`Matcher.match` does."""
     from dfmjax.inference import POINT_MAPS
     from dfmjax.match_run import staged_match
-    from dfmjax.progress import Progress
-
     cfg = cfg or ProxyConfig()
     progress = progress or Progress(False)
     which = POINT_MAPS if which is None else tuple(which)
@@ -657,8 +647,6 @@ def _gb(x: float) -> str:
 
 def estimate_line(est: Estimate, n_a: int, n_b: int, available: Optional[float] = None) -> str:
     """The one line printed before the work: sizes, the path, the time and memory estimates."""
-    from dfmjax.progress import format_seconds
-
     if est.proxy is not None:
         how = (f"through proxies of about {est.proxy.n_vertices:,} vertices, maps lifted to every vertex "
                f"(--proxy off: as they are)")

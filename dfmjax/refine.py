@@ -52,6 +52,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import jax.numpy as jnp
 from jax import lax
 
+from dfmjax.consensus import medoid_rows
 from dfmjax.fmaps import SixMaps
 from dfmjax.zoomout import zoomout, zoomout_bijective
 
@@ -254,8 +255,6 @@ def _run_zoomout(name: str, maps: SixMaps, shapes, cfg: RefineConfig, kw) -> Dic
 def _pair_consensus(out: Dict, which: Sequence[str], shapes, kinds: Sequence[str]) -> Dict:
     """The maps of ``which`` of the given kinds re-chosen as medoids of the pair's routes
     (``RefineConfig.pair_consensus``); ``out`` holds every map they need, ZoomOut's."""
-    from dfmjax.consensus import medoid_rows
-
     new = dict(out)
     for name in which:
         kind, x, y = name.split("_")[0], name[-2], name[-1]

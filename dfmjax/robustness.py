@@ -28,6 +28,7 @@ from dfmjax.mesh import face_normals
 from dfmjax.perturb import boundary_edges
 from dfmjax.perturb_dataset import landmark_masks, masked_landmark_errors, parse_name
 from dfmjax.reporting import markdown_table
+from dfmjax.viz import vertex_colors
 
 __all__ = ["ROBUSTNESS_PAPER", "common_rows", "training_bank", "robustness_pairs", "read_jsonl", "score_pairs",
            "robustness_aggregate", "robustness_markdown", "colour_transfer_figure"]
@@ -297,8 +298,6 @@ def colour_transfer_figure(matcher, ds, source: str, targets: Sequence[str], pat
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from dfmjax.viz import vertex_colors
 
     ms = ds.mesh(source)
     cs = vertex_colors(ms.vertices)

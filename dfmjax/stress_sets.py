@@ -61,10 +61,13 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from dfmjax import perturb as P
 from dfmjax.cache import atomic_write_text, load_json
 from dfmjax.datasets import ShapeDataset, mask_text, vts_text
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, save_off
+from dfmjax.parallel import map_with_progress
+from dfmjax.perturb_dataset import PLACEHOLDER, perturbation_seed, perturbed_name
 
 __all__ = ["STRESSES", "stress_rng", "rotate", "rigid_scale", "flip", "write_stress_set",
            "inverse_rotations"]
@@ -113,9 +116,6 @@ def flip(mesh: Mesh) -> Tuple[Mesh, dict]:
 
 def _resample_job(job):
     """(mesh, vts, sym, level, seed, name, use_cache) -> Perturbed or the rejection message (module level: picklable)."""
-    from dfmjax import perturb as P
-    from dfmjax.perturb_dataset import perturbation_seed
-
     mesh, vts, sym, level, seed, name, use_cache = job
     try:
         return P.perturb_cached(mesh, {"vts": vts, "sym": sym}, "sampling", level,
@@ -152,9 +152,6 @@ def write_stress_set(src_root: str, out_root: str, stress: str, split: str = "te
       The set's absolute folder.
     """
     from tqdm import tqdm
-
-    from dfmjax.parallel import map_with_progress
-    from dfmjax.perturb_dataset import PLACEHOLDER, perturbed_name
 
     if stress not in STRESSES:
         raise DfmError(f"unknown stress {stress!r}; choose from {', '.join(STRESSES)}")

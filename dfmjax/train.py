@@ -36,16 +36,19 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from dfmjax.batching import ShapeBank, build_bank
-from dfmjax.cache import atomic_write_text
-from dfmjax.checkpoint import committed_steps, fault_point, load_params, manager, read_config, restore_checkpoint, save_checkpoint, write_config
-from dfmjax.datasets import shape_class
-from dfmjax.errors import DfmError
-from dfmjax.model import init_params
-from dfmjax.train_config import TrainConfig
 # the step lives in dfmjax.train_step; re-exported here for existing callers
 from dfmjax.train_step import (PAIR_MAPS, bank_step_fn, gather_gt, gt_six_maps, make_bank_step,  # noqa: F401
                                make_loss_fn, make_train_step, map_pairs, train_step_fn)
+from dfmjax import distributed as dist
+from dfmjax.batching import ShapeBank, build_bank
+from dfmjax.cache import atomic_write_text
+from dfmjax.checkpoint import (
+    committed_steps, fault_point, load_params, manager, read_config, restore_checkpoint, save_checkpoint, write_config,
+)
+from dfmjax.datasets import ShapeDataset, shape_class
+from dfmjax.errors import DfmError
+from dfmjax.model import init_params
+from dfmjax.train_config import TrainConfig
 from dfmjax.unsupervised import orientation_tensor
 
 __all__ = ["TrainConfig", "TrainingDiverged", "gt_six_maps", "make_optimizer", "make_train_step", "train_step_fn",
@@ -106,8 +109,6 @@ def device_bank(bank: ShapeBank, cfg: TrainConfig, mesh=None) -> Dict[str, Any]:
     tree = {"records": dict(bank.records), "lm": gt_arrays(bank, cfg)}
     if mesh is None:
         return jax.device_put(tree)
-    from dfmjax import distributed as dist
-
     return dist.replicate(tree, mesh)
 
 
@@ -274,9 +275,6 @@ def train(
     Raises:
       TrainingDiverged: a step's loss or gradient was not finite (that update was not applied).
     """
-    from dfmjax import distributed as dist
-    from dfmjax.datasets import ShapeDataset
-
     _check_loop_args(cfg, ckpt_every, log_every, val_every, stop_at)
     mesh = dist.resolve_data_parallel(data_parallel, cfg.batch_pairs)
     primary = dist.is_primary()

@@ -26,11 +26,13 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from dfmjax import distributed as dist
 from dfmjax.errors import DfmError
 from dfmjax.fmaps import SixMaps
 from dfmjax.losses import spectral_loss
-from dfmjax.model import pair_fmaps
+from dfmjax.model import pair_fmaps, pair_fmaps_from_features, shape_features
 from dfmjax.train_config import TrainConfig
+from dfmjax.unsupervised import UnsupervisedConfig, pair_terms, weighted_total
 
 __all__ = ["PAIR_MAPS", "gt_six_maps", "gather_gt", "map_pairs", "make_loss_fn", "train_step_fn", "make_train_step",
            "bank_step_fn", "make_bank_step"]
@@ -126,8 +128,6 @@ def _pair_loss_parts(cfg: TrainConfig):
 
         return prepare, pair_loss
 
-    from dfmjax.model import pair_fmaps_from_features, shape_features
-
     def prepare_keyed(rec_m, rec_n, gt, key):  # augmentation, then one key per pair for the loss
         k_aug, k_loss = jax.random.split(key)
         rec_m, rec_n = augment(rec_m, rec_n, k_aug)
@@ -144,8 +144,6 @@ def _pair_loss_parts(cfg: TrainConfig):
             return spectral_loss(pair_fmaps_from_features(mcfg, rm, rn, fm, fn), maps) + cfg.point_weight * point
 
         return prepare_keyed, pair_loss
-
-    from dfmjax.unsupervised import UnsupervisedConfig, pair_terms, weighted_total
 
     ucfg = UnsupervisedConfig.from_items(cfg.loss_cfg)
 
@@ -287,8 +285,6 @@ def make_bank_step(cfg: TrainConfig, optimizer: optax.GradientTransformation, me
     if mesh is None:
         return jax.jit(bank_step_fn(cfg, optimizer))
     fn = bank_step_fn(cfg, optimizer, pair_map="vmap")
-    from dfmjax import distributed as dist
-
     if cfg.batch_pairs % mesh.size:
         raise DfmError(f"batch_pairs={cfg.batch_pairs} is not divisible by the mesh's {mesh.size} devices")
     return dist.make_sharded_train_step(fn, mesh, n_args=5, batch_args=(3,), n_out=4)

@@ -48,7 +48,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dfmjax.cache import cached_arrays, content_key
+from dfmjax.errors import DfmError
+from dfmjax.features.operators import gradient_matrices, mesh_operators
 from dfmjax.fmaps import SixMaps, project_with_pinv, six_fmaps, spectral_projection
+from dfmjax.mesh import normalize_area
 
 __all__ = [
     "UnsupervisedConfig",
@@ -93,8 +97,6 @@ class UnsupervisedConfig:
     @staticmethod
     def from_items(items) -> "UnsupervisedConfig":
         """From the ``(name, value)`` pairs of ``TrainConfig.loss_cfg`` (unknown names refused)."""
-        from dfmjax.errors import DfmError
-
         d = dict(items or ())
         unknown = set(d) - {f.name for f in dataclasses.fields(UnsupervisedConfig)}
         if unknown:
@@ -123,10 +125,6 @@ def orientation_tensor(mesh, evecs: np.ndarray, mass: np.ndarray) -> np.ndarray:
     outward normal, so ``N . (a x b) = a_x b_y - a_y b_x`` in frame coordinates).
     Antisymmetric in ``(l, j)``.
     """
-    from dfmjax.cache import cached_arrays, content_key
-    from dfmjax.features.operators import gradient_matrices, mesh_operators
-    from dfmjax.mesh import normalize_area
-
     phi = np.asarray(evecs, np.float64)
     w = np.asarray(mass, np.float64)[:, None] * phi  # (n, k): M phi_i
 

@@ -6,6 +6,7 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
+from dfmjax.cache import atomic_write_bytes
 from dfmjax.metrics import DEFAULT_THRESHOLDS, cumulative_curve
 
 __all__ = ["plot_cumulative_curves", "vertex_colors", "plot_color_transfer", "write_ply"]
@@ -21,7 +22,6 @@ def _plt():
 
 
 def _save(fig, path: str) -> None:
-    from dfmjax.cache import atomic_write_bytes
     import io
 
     buf = io.BytesIO()
@@ -116,8 +116,6 @@ def write_ply(path: str, vertices: np.ndarray, faces: np.ndarray, colors: Option
       colors: ``(n, 3)`` RGB, floats in [0, 1] (clipped) or uint8 in [0, 255]; None: no colour.
       comment: one header comment line (no newlines).
     """
-    from dfmjax.cache import atomic_write_bytes
-
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from dfmjax.pointmaps import DEFAULT_CHUNK, nn_core, nn_search
+from dfmjax.pointmaps import DEFAULT_CHUNK, fmap_from_p2p, nn_core, nn_search
 
 __all__ = [
     "zoomout_schedule",
@@ -275,8 +275,6 @@ def zoomout_from_p2p(p2p_ba, evecs_a, evecs_b, k_start: int = 30, k_end: int = 1
     Same arguments as :func:`zoomout` plus ``p2p_ba (n_b,)`` and ``k_start``.
     Returns ``(C_ab (k_end, k_end), p2p_ba (n_b,))``.
     """
-    from dfmjax.pointmaps import fmap_from_p2p
-
     C0 = fmap_from_p2p(
         jnp.asarray(p2p_ba),
         jnp.asarray(evecs_a[:, :k_start], jnp.float32),

@@ -131,19 +131,12 @@ def _score(name, ckpt, s, matcher_of, code):
     if acfg_align is not None:  # no correspondence file is read; stress.json only for the angle diagnostic
         ds, align_info = _aligned(ds, pairs, matcher, acfg_align, root)
     if FLAGS.adapt_steps:  # on the meshes of the set's pairs; no correspondence file is read
-        import copy
-
-        from dfmjax.adapt import AdaptConfig, adapt
-        from dfmjax.batching import build_bank
-        from dfmjax.unsupervised import orientation_tensor
+        from dfmjax.adapt import AdaptConfig
 
         shapes = sorted({n for p in pairs for n in p})
-        bank = build_bank(ds, shapes, matcher.model, with_gt=False, orient_fn=orientation_tensor,
-                          progress=FLAGS.progress)
-        acfg = AdaptConfig(steps=FLAGS.adapt_steps, lr=FLAGS.adapt_lr)
-        params, losses = adapt(matcher.model, matcher.params, bank, acfg, progress=FLAGS.progress)
-        matcher = copy.copy(matcher)
-        matcher.params = params
+        matcher = matcher.adapted([ds.mesh(n) for n in shapes], AdaptConfig(steps=FLAGS.adapt_steps, lr=FLAGS.adapt_lr),
+                                  progress=FLAGS.progress)
+        losses = matcher.adapt_losses
         adapt_info = {"shapes": shapes, "wall_s": round(time.time() - t0, 1), "used_ground_truth": False,
                       "loss_first": float(losses[0]), "loss_last": float(losses[-1]),
                       "losses": [round(float(x), 5) for x in losses[::10]]}

@@ -49,6 +49,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dfmjax.cache import cached_arrays, content_key
+from dfmjax.descriptors import wks_from_eig
 from dfmjax.errors import DfmError
 from dfmjax.features import register_backbone
 from dfmjax.features.operators import gradient_matrices, mesh_operators, pointcloud_operators
@@ -174,8 +176,6 @@ def _assemble(xyz, mass, evals, evecs, op, wks, cfg) -> Dict[str, np.ndarray]:
 
 
 def _wks_of(evals, evecs, cfg):
-    from dfmjax.descriptors import wks_from_eig
-
     return wks_from_eig(evals, evecs, cfg.n_wks)
 
 
@@ -220,8 +220,6 @@ def preprocess_points(points: np.ndarray, cfg: DiffusionNetConfig = CPU_CONFIG) 
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as sla
-
-    from dfmjax.cache import cached_arrays, content_key
 
     p = np.asarray(points, dtype=np.float64)
     ops0 = pointcloud_operators(p, cfg.k_nn)

@@ -22,7 +22,9 @@ import json
 import os
 from typing import Dict, List, Optional, Tuple
 
+from dfmjax.candidates import CandidateConfig
 from dfmjax.errors import CheckpointError, DfmError
+from dfmjax.refine import preset
 
 __all__ = ["MODELS", "ALIASES", "DEFAULT", "resolve", "checkpoint_path", "available", "describe",
            "default_refinement", "matcher_defaults", "shipped_name", "committed_steps", "resolve_checkpoint"]
@@ -182,9 +184,6 @@ def matcher_defaults(name: str = DEFAULT, refinement: Optional[str] = None) -> D
     """:class:`dfmjax.inference.Matcher` keyword arguments of a model's validated default path:
     its refinement preset (or ``refinement``, a preset name, when given) and its candidates
     (:class:`dfmjax.candidates.CandidateConfig` for ``"axiomatic"``, else none)."""
-    from dfmjax.candidates import CandidateConfig
-    from dfmjax.refine import preset
-
     info = MODELS[resolve(name)]
     refinement = refinement or info.get("refinement", _DEFAULTS["refinement"])
     cfg = preset(refinement)

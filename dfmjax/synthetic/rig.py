@@ -10,6 +10,7 @@ import scipy.sparse as sp
 
 from dfmjax.cache import content_key
 from dfmjax.mesh import Mesh
+from dfmjax.spectral import cotangent_laplacian, lumped_mass
 from dfmjax.synthetic.template import _ARM_ANGLE, _FOOT, _HIP, _LEG, _MIRROR, _SHOULDER, _frame_about_z
 
 __all__ = ["skinning_weights"]
@@ -93,8 +94,6 @@ def skinning_weights(mesh: Mesh, sym: np.ndarray, blend: float = 0.03, steps: in
       blend: width of the blending band around each joint, in template units.
       steps: number of implicit heat steps.
     """
-    from dfmjax.spectral import cotangent_laplacian, lumped_mass
-
     bones = _skeleton()
     v = mesh.vertices
     d, t = zip(*(_segment_distance(v, b["head"], b["tail"]) for b in bones))
