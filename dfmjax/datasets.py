@@ -30,7 +30,7 @@ import functools
 import itertools
 import os
 import re
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 

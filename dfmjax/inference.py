@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dfmjax import baselines, proxy as proxies
+from dfmjax import baselines, match_run, proxy as proxies
 from dfmjax.adapt import AdaptConfig, adapt_meshes
 from dfmjax.alignment import AlignConfig, align_meshes, rotate_mesh
 from dfmjax.batching import basis_size, bucket, pad_sizes, preprocess_mesh, unit_area_basis
@@ -34,6 +34,7 @@ from dfmjax.checkpoint import load_params
 from dfmjax.errors import DfmError
 from dfmjax.fmaps import SixMaps, six_fmaps
 from dfmjax.map_energy import PairGeometry, pair_geometry
+from dfmjax.match_result import POINT_MAPS, MatchResult  # re-exported: the record lives there
 from dfmjax.mesh import Mesh
 from dfmjax.model import ModelConfig, shape_descriptors, shape_features, shape_record
 from dfmjax.orientation import orient_mesh
@@ -44,10 +45,6 @@ from dfmjax.refine import P2P_SPEC, PRESETS, RefineConfig, needed_maps, refine_s
 from dfmjax.surface import farthest_point_sample
 
 __all__ = ["Matcher", "PreparedShape", "MatchResult", "POINT_MAPS"]
-
-# (point map name) -> (C used, source shape of the point map, which shape the C maps from)
-POINT_MAPS = ("direct_ab", "direct_ba", "symmetric_ab", "symmetric_ba", "self_a", "self_b")
-
 
 class PreparedShape(NamedTuple):
     """One shape ready for the network: padded record, padded full eigenbasis, sizes."""
@@ -65,32 +62,6 @@ class PreparedShape(NamedTuple):
     geometry: Optional[PairGeometry] = None  # what the label-free energies read (candidate selection)
     axiomatic: Optional[baselines.ShapeOperators] = None  # the axiomatic candidates' operators
     point_cloud: bool = False  # no faces (dfmjax.point_cloud): no axiomatic candidate
-
-
-@dataclasses.dataclass(frozen=True)
-class MatchResult:
-    """The six functional maps (k x k, raw) and the point maps, raw and ZoomOut-refined.
-
-    ``fmaps`` fields follow :class:`dfmjax.fmaps.SixMaps` with M = a, N = b.
-    ``raw`` / ``refined``: point-map name (:data:`POINT_MAPS`) -> ``(n_src,) int64``.
-    ``readout``: the same names, read out from the raw functional maps and the per-vertex
-    features together (``Matcher(readout_feature_weight=w)``; empty when w = 0).
-    ``confidence``: name -> a label-free score in ``[0, 1]`` of each refined map
-    (:func:`dfmjax.candidates.confidence`; below ``CandidateConfig.warn_below``: likely failed).
-    ``chosen``: name -> the candidate the refined map is (``"network"``, ``"axiomatic"``, ...).
-    ``candidates``: candidate -> name -> its refined point map; ``energies``: candidate ->
-    name -> label-free energies (:mod:`dfmjax.map_energy`).
-    The last four are empty when the matcher refines no candidate besides the network's.
-    """
-
-    fmaps: SixMaps
-    raw: Dict[str, np.ndarray]
-    refined: Dict[str, np.ndarray]
-    readout: Dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
-    confidence: Dict[str, float] = dataclasses.field(default_factory=dict)
-    chosen: Dict[str, str] = dataclasses.field(default_factory=dict)
-    candidates: Dict[str, Dict[str, np.ndarray]] = dataclasses.field(default_factory=dict)
-    energies: Dict[str, Dict[str, Dict[str, float]]] = dataclasses.field(default_factory=dict)
 
 
 def _check_finite(name_a: str, name_b: str, maps, refined_ok) -> None:
@@ -384,7 +355,7 @@ class Matcher:
 
         ``proxy``: a mesh of more than :data:`dfmjax.proxy.PROXY_ABOVE` vertices is matched
         through proxies of about :data:`dfmjax.proxy.PROXY_VERTICES` vertices and the maps lifted
-        to every vertex (:func:`dfmjax.proxy.match_large`; ``fmaps``, ``confidence`` and
+        to every vertex (:func:`dfmjax.match_run.match_large`; ``fmaps``, ``confidence`` and
         ``energies`` are then the proxies'); ``False``: never, ``True``: always, or a
         :class:`dfmjax.proxy.ProxyConfig`.
 
@@ -398,7 +369,7 @@ class Matcher:
         robust Laplacian (:mod:`dfmjax.point_cloud`)."""
         large = proxies.resolve(proxy, mesh_a, mesh_b)
         if large is not None:  # alignment and adaptation run on the proxies
-            return proxies.match_large(self, mesh_a, mesh_b, which, refine, adapt, align_to, large)
+            return match_run.match_large(self, mesh_a, mesh_b, which, refine, adapt, align_to, large)
         if align_to is not None:
             mesh_a, mesh_b = self.aligned([mesh_a, mesh_b], align_to)[0]
         if adapt:

@@ -12,19 +12,20 @@ so that a rerun of the same pair reads it back instead of matching again.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from typing import Optional, Sequence
 
 import numpy as np
 
-from dfmjax import preflight, proxy as proxies
+from dfmjax import preflight, proxy as proxies, proxy_cost
 from dfmjax.cache import atomic_save_npz, cache_dir, content_key, enable_compilation_cache, load_npz
 from dfmjax.codekey import code_key
 from dfmjax.fmaps import SixMaps
+from dfmjax.match_result import POINT_MAPS, MatchResult
+from dfmjax.partial import warn_if_partial
 from dfmjax.progress import Progress, format_seconds
 
-__all__ = ["staged_match", "run_match", "pair_key", "save_result", "load_result"]
+__all__ = ["staged_match", "match_large", "run_match", "pair_key", "save_result", "load_result"]
 
 
 def staged_match(matcher, mesh_a, mesh_b, which: Optional[Sequence[str]] = None, refine: bool = True,
@@ -32,8 +33,6 @@ def staged_match(matcher, mesh_a, mesh_b, which: Optional[Sequence[str]] = None,
     """``matcher.match_prepared(matcher.prepare(a), matcher.prepare(b), which, refine)`` with a
     stage line for each part (``progress``; default silent). ``mesh_b`` may be ``mesh_a``."""
     import jax
-
-    from dfmjax.inference import POINT_MAPS
 
     progress = progress or Progress(False)
     which = POINT_MAPS if which is None else tuple(which)
@@ -58,6 +57,39 @@ def staged_match(matcher, mesh_a, mesh_b, which: Optional[Sequence[str]] = None,
     with progress.stage(what):
         return matcher.match_prepared(sa, sb, which, refine, desc_a=desc[0], desc_b=desc[1], feats_a=feats[0],
                                       feats_b=feats[1])
+
+
+def match_large(matcher, mesh_a, mesh_b, which: Sequence[str] = None, refine: bool = True,
+                adapt=None, align_to=None, cfg=None, progress=None,
+                warn_partial: bool = True):
+    """:meth:`Matcher.match` through proxies: proxies of both meshes (:func:`dfmjax.proxy.proxy_of`,
+    cached), the matcher's own path on them (alignment and test-time adaptation too, on the
+    proxies), the maps lifted to every vertex (:func:`dfmjax.proxy.lift_result`). ``cfg``: a
+    :class:`dfmjax.proxy.ProxyConfig` (default its defaults). ``progress``: a :class:`dfmjax.progress.Progress` for stage
+    lines (default: silent); ``warn_partial``: warn of a partial shape as :meth:`Matcher.match` does."""
+    cfg = cfg or proxies.ProxyConfig()
+    progress = progress or Progress(False)
+    which = POINT_MAPS if which is None else tuple(which)
+    if warn_partial:  # Matcher.match's warning, on the full meshes
+        warn_if_partial(mesh_a, mesh_b, stacklevel=3)
+    shapes = []
+    for mesh in (mesh_a, mesh_b):
+        if shapes and mesh is mesh_a:
+            shapes.append(shapes[0])
+            continue
+        if mesh.n_vertices <= cfg.n_vertices:
+            shapes.append(proxies.proxy_of(mesh, cfg, matcher.use_cache))
+            continue
+        with progress.stage(f"proxy of {mesh.name} ({mesh.n_vertices:,} vertices -> about {cfg.n_vertices:,})"):
+            shapes.append(proxies.proxy_of(mesh, cfg, matcher.use_cache))
+    pa, pb = shapes
+    ma, mb = pa.mesh, pb.mesh
+    if align_to is not None:
+        (ma, mb), _ = matcher.aligned([ma, mb], align_to)
+    m = matcher.adapted([ma, mb], adapt) if adapt else matcher
+    result = staged_match(m, ma, mb, which, refine, progress)
+    with progress.stage(f"lifting the maps to {mesh_a.n_vertices:,} and {mesh_b.n_vertices:,} vertices"):
+        return proxies.lift_result(result, mesh_a, mesh_b, pa, pb, cfg.lift)
 
 
 # ---- the pair cache ----------------------------------------------------------------------------
@@ -96,8 +128,6 @@ def save_result(path: str, result) -> None:
 def load_result(path: str):
     """The :class:`~dfmjax.inference.MatchResult` saved by :func:`save_result`, or ``None`` when
     the file is missing or unreadable."""
-    from dfmjax.inference import MatchResult
-
     z = load_npz(path, expect=("meta",))
     if z is None:
         return None
@@ -117,24 +147,12 @@ def load_result(path: str):
         return None
 
 
-def _warn_if_partial(mesh_a, mesh_b) -> None:
-    """:meth:`Matcher.match`'s warning for a shape with an open boundary or much less area than
-    its partner (:func:`dfmjax.partial.warn_if_partial`), on the full meshes."""
-    try:
-        from dfmjax.partial import warn_if_partial
-    except ImportError:  # a library without it
-        return
-    warn_if_partial(mesh_a, mesh_b, stacklevel=4)
-
-
 def run_match(matcher, mesh_a, mesh_b, which: Optional[Sequence[str]] = None, refine: bool = True, proxy=None,
               progress: Optional[Progress] = None, pair_cache: bool = True):
     """Match two meshes as :meth:`Matcher.match` does (proxies above the threshold:
     :func:`dfmjax.proxy.resolve` of ``proxy``), with stage lines and the pair cache (read and
     written when ``pair_cache`` and the matcher's ``use_cache``)."""
     import os
-
-    from dfmjax.inference import POINT_MAPS
 
     progress = progress or Progress(False)
     which = POINT_MAPS if which is None else tuple(which)
@@ -148,9 +166,9 @@ def run_match(matcher, mesh_a, mesh_b, which: Optional[Sequence[str]] = None, re
                 info["note"] = f"cached: pair ({path})" if got is not None else "unreadable: matching again"
             if got is not None:
                 return got
-    _warn_if_partial(mesh_a, mesh_b)
+    warn_if_partial(mesh_a, mesh_b)
     if cfg is not None:
-        result = proxies.match_large(matcher, mesh_a, mesh_b, which, refine, cfg=cfg, progress=progress,
+        result = match_large(matcher, mesh_a, mesh_b, which, refine, cfg=cfg, progress=progress,
                                      warn_partial=False)
     else:
         result = staged_match(matcher, mesh_a, mesh_b, which, refine, progress)
@@ -185,18 +203,18 @@ def check_flags(FLAGS) -> None:
 def plan(FLAGS, mesh_a, mesh_b, kw, load_s: Optional[float] = None) -> "tuple":
     """For the command, once every input has been checked and before any work: the proxy option
     of :func:`run_match` and its :class:`~dfmjax.progress.Progress`. A run that cannot fit in
-    memory is refused first (:func:`dfmjax.proxy.check_fits`: one error line); then, unless
+    memory is refused first (:func:`dfmjax.proxy_cost.check_fits`: one error line); then, unless
     ``--quiet``, the loading stage's line (``load_s``: its time) and the estimate line. Turns on
     the persistent compilation cache (:func:`dfmjax.cache.enable_compilation_cache`)."""
     option = {"off": False, "on": proxies.ProxyConfig(above=0, n_vertices=FLAGS.proxy_vertices),
               "auto": proxies.ProxyConfig(above=FLAGS.proxy_above, n_vertices=FLAGS.proxy_vertices)}[FLAGS.proxy]
     cfg = proxies.resolve(option, mesh_a, mesh_b)
-    est = proxies.estimate(mesh_a.n_vertices, mesh_b.n_vertices, cfg, refines=kw.get("refinement") is not None)
-    available = proxies.available_memory()
-    proxies.check_fits(est, mesh_a.n_vertices, mesh_b.n_vertices, available)
+    est = proxy_cost.estimate(mesh_a.n_vertices, mesh_b.n_vertices, cfg, refines=kw.get("refinement") is not None)
+    available = proxy_cost.available_memory()
+    proxy_cost.check_fits(est, mesh_a.n_vertices, mesh_b.n_vertices, available)
     progress = Progress(not FLAGS.quiet)
     if load_s is not None:
         progress.line(f"loading {FLAGS.source} and {FLAGS.target}: {format_seconds(load_s)}")
-    progress.line(proxies.estimate_line(est, mesh_a.n_vertices, mesh_b.n_vertices, available))
+    progress.line(proxy_cost.estimate_line(est, mesh_a.n_vertices, mesh_b.n_vertices, available))
     enable_compilation_cache()
     return (False if cfg is None else cfg), progress

@@ -18,7 +18,7 @@ maps to every vertex of the full meshes:
    mesh on the full mesh's surface that passes :func:`dfmjax.mesh.validate_mesh`, so every part of
    the default path runs on it unchanged; :attr:`Proxy.vertex_ids` gives each proxy vertex's
    nearest full vertex and :attr:`Proxy.region` each full vertex's proxy vertex.
-2. **Match** the two proxies with the matcher as it is (:func:`match_large`).
+2. **Match** the two proxies with the matcher as it is (:func:`dfmjax.match_run.match_large`).
 3. **Lift** every proxy point map ``T`` (proxy of a -> proxy of b) to the full meshes
    (:func:`lift_map`): a full vertex ``x`` of a is placed on the proxy triangle nearest to it among
    those around its region's proxy vertex (barycentric coordinates), carried to b as the same
@@ -32,30 +32,27 @@ The threshold, the proxy size and the lift were chosen by the direct map's error
 FAUST_r test pairs, whose ground truth survives subdivision, and by time (``docs/large_meshes.md``,
 ``benchmarks/bench_large_meshes.py``).
 
-Before any work, :func:`estimate` gives the run's time and memory from the vertex counts (one
-line, :func:`estimate_line`), and :func:`check_fits` refuses a run that cannot fit in the memory
-this machine has, naming the flag that makes it fit.
+Before any work, :mod:`dfmjax.proxy_cost` estimates the run's time and memory from the vertex
+counts and refuses a run that cannot fit.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import os
-from typing import Dict, NamedTuple, Optional, Sequence, Tuple
+from typing import Dict, NamedTuple, Optional, Tuple
 
 import numpy as np
 
 from dfmjax.cache import cached_arrays, content_key
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, edge_graph, unique_edges, vertex_fans, vertex_normals
-from dfmjax.progress import Progress, format_seconds
 from dfmjax.refine import P2P_SPEC
 from dfmjax.remesh import _Editable
 from dfmjax.surface import _closest_on_triangles, _vertex_face_table
 
 __all__ = ["PROXY_ABOVE", "PROXY_VERTICES", "ProxyConfig", "Proxy", "build_proxy", "lift_map", "uses_proxy",
-           "match_large", "figure_mesh", "resolve", "proxy_of", "lift_result", "Estimate", "estimate", "estimate_line", "check_fits", "available_memory"]
+           "figure_mesh", "resolve", "proxy_of", "lift_result"]
 
 #: Meshes with more vertices than this are matched through proxies (either shape of a pair).
 PROXY_ABOVE = 15000
@@ -522,155 +519,3 @@ def lift_result(result, full_a: Mesh, full_b: Mesh, pa: Proxy, pb: Proxy, mode: 
 
     return dataclasses.replace(result, raw=cheap(result.raw), refined=refined, readout=cheap(result.readout),
                                candidates={c: cheap(m, c) for c, m in result.candidates.items()})
-
-
-def match_large(matcher, mesh_a: Mesh, mesh_b: Mesh, which: Sequence[str] = None, refine: bool = True,
-                adapt=None, align_to: Optional[Mesh] = None, cfg: Optional[ProxyConfig] = None, progress=None,
-                warn_partial: bool = True):
-    """:meth:`Matcher.match` through proxies: proxies of both meshes (cached), the matcher's own
-    path on them (alignment and test-time adaptation too, on the proxies), the maps lifted to
-    every vertex (module docstring). ``progress``: a :class:`dfmjax.progress.Progress` for stage
-    lines (default: silent); ``warn_partial``: warn of a partial shape as :meth:`Matcher.match` does."""
-    from dfmjax.inference import POINT_MAPS
-    from dfmjax.match_run import staged_match
-    cfg = cfg or ProxyConfig()
-    progress = progress or Progress(False)
-    which = POINT_MAPS if which is None else tuple(which)
-    if warn_partial:  # Matcher.match's warning, on the full meshes
-        from dfmjax.match_run import _warn_if_partial
-
-        _warn_if_partial(mesh_a, mesh_b)
-    proxies = []
-    for mesh in (mesh_a, mesh_b):
-        if proxies and mesh is mesh_a:
-            proxies.append(proxies[0])
-            continue
-        if mesh.n_vertices <= cfg.n_vertices:
-            proxies.append(proxy_of(mesh, cfg, matcher.use_cache))
-            continue
-        with progress.stage(f"proxy of {mesh.name} ({mesh.n_vertices:,} vertices -> about {cfg.n_vertices:,})"):
-            proxies.append(proxy_of(mesh, cfg, matcher.use_cache))
-    pa, pb = proxies
-    ma, mb = pa.mesh, pb.mesh
-    if align_to is not None:
-        (ma, mb), _ = matcher.aligned([ma, mb], align_to)
-    m = matcher.adapted([ma, mb], adapt) if adapt else matcher
-    result = staged_match(m, ma, mb, which, refine, progress)
-    with progress.stage(f"lifting the maps to {mesh_a.n_vertices:,} and {mesh_b.n_vertices:,} vertices"):
-        return lift_result(result, mesh_a, mesh_b, pa, pb, cfg.lift)
-
-
-# ---- estimates, before any work -----------------------------------------------------------------
-# Measured on this project's 2-core CPU while other jobs ran on it (as they usually do), cold (an
-# empty cache, compilation included); docs/large_meshes.md gives the runs:
-#: the default path (three candidates, guided refinement) on a pair of 5,000-vertex proxies (83 s
-#: cold end to end for FAUST_r's 5k-vertex tr_reg_080/081 at load average 4.5)
-FIXED_S = 110.0
-#: per vertex of the full meshes: loading and checking, the proxy, the lift, writing maps and PLYs
-#: (24 s for a pair of 125k-vertex meshes; estimates 134 s / 334 s against 131 s / 289 s measured
-#: for the 125k and 1.12M pairs, benchmarks/results/large_meshes.json)
-S_PER_VERTEX = 1.0e-4
-#: the process and the 5,000-vertex pair's default path (0.82 GB peak for the 5k pair)
-FIXED_BYTES = 1.0e9
-#: per vertex of a full mesh on the proxy path (the mesh and its checks, the edge graph and
-#: regions, the lift's tables and KD-tree, the outputs): the 1.12M-vertex pair peaked at 1.78 GB,
-#: 0.44 KB per vertex over the 5k pair (first estimated at 2.5 KB from one 125k mesh in-process)
-BYTES_PER_VERTEX = 0.6e3
-#: per vertex of a mesh matched as it is: its eigensolve (shift-invert, ~140 eigenpairs; 6 KB per
-#: vertex measured alone at 45k vertices), its bases and the refinement's buffers
-DIRECT_BYTES_PER_VERTEX = 8.0e3
-#: a pair matched as it is: the fixed part, the part quadratic in the sizes (the refinements'
-#: nearest neighbours; 55 s at 5k x 5k) and the eigensolves (1.4 ms per vertex at 45k vertices)
-DIRECT_FIXED_S, DIRECT_PAIR_S, DIRECT_S_PER_VERTEX = 40.0, 60.0, 1.5e-3
-
-
-class Estimate(NamedTuple):
-    """What a match will cost: ``seconds``, peak ``bytes``, the proxy settings it runs under
-    (``None``: the meshes as they are)."""
-
-    seconds: float
-    bytes: float
-    proxy: Optional[ProxyConfig]
-
-
-def estimate(n_a: int, n_b: int, cfg: Optional[ProxyConfig], refines: bool = True) -> Estimate:
-    """Time and memory of matching an ``n_a``- and an ``n_b``-vertex mesh with the default path,
-    cold, on this project's 2-core CPU: through proxies under ``cfg``, or as they are
-    (``cfg=None``). ``refines=False``: no refinement (the quadratic part is left out)."""
-    n_a, n_b = int(n_a), int(n_b)
-    if cfg is not None:
-        m_a, m_b = min(n_a, cfg.n_vertices), min(n_b, cfg.n_vertices)
-        scale = (m_a * m_b) / 25e6 if refines else 0.0  # the proxy pair's refinement: quadratic
-        t = FIXED_S * (0.4 + 0.6 * scale) + S_PER_VERTEX * (n_a + n_b)
-        return Estimate(t, FIXED_BYTES + BYTES_PER_VERTEX * (n_a + n_b), cfg)
-    quad = DIRECT_PAIR_S * (n_a * n_b) / 25e6 if refines else 0.0
-    t = DIRECT_FIXED_S + quad + DIRECT_S_PER_VERTEX * (n_a + n_b)
-    return Estimate(t, FIXED_BYTES + DIRECT_BYTES_PER_VERTEX * (n_a + n_b), None)
-
-
-def available_memory() -> Optional[float]:
-    """Bytes this process may still use: ``MemAvailable`` of ``/proc/meminfo``, capped by a cgroup
-    limit when there is one and by ``$DFMJAX_MEMORY_LIMIT`` (bytes, e.g. ``8e9``: a share of a
-    machine others use too); ``None`` when none can be read."""
-    avail = None
-    env = os.environ.get("DFMJAX_MEMORY_LIMIT")
-    if env:
-        try:
-            avail = float(env)
-        except ValueError:
-            raise DfmError(f"DFMJAX_MEMORY_LIMIT={env!r} is not a number of bytes (e.g. 8e9)") from None
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    mem = float(line.split()[1]) * 1024
-                    avail = mem if avail is None else min(avail, mem)
-    except OSError:
-        pass
-    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
-        try:
-            with open(path) as f:
-                raw = f.read().strip()
-            if raw and raw != "max" and float(raw) < 1e18:
-                used_path = path.replace("memory.max", "memory.current").replace("limit_in_bytes", "usage_in_bytes")
-                with open(used_path) as f:
-                    left = float(raw) - float(f.read().strip())
-                avail = left if avail is None else min(avail, left)
-        except (OSError, ValueError):
-            continue
-    return avail
-
-
-def _gb(x: float) -> str:
-    return f"{x / 1e9:.1f} GB"
-
-
-def estimate_line(est: Estimate, n_a: int, n_b: int, available: Optional[float] = None) -> str:
-    """The one line printed before the work: sizes, the path, the time and memory estimates."""
-    if est.proxy is not None:
-        how = (f"through proxies of about {est.proxy.n_vertices:,} vertices, maps lifted to every vertex "
-               f"(--proxy off: as they are)")
-    else:
-        how = "as they are"
-    mem = f"about {_gb(est.bytes)} of memory" + (f" ({_gb(available)} available)" if available else "")
-    return (f"estimate: matching {int(n_a):,} and {int(n_b):,} vertices {how}: about {format_seconds(est.seconds)} "
-            f"and {mem}, on a 2-core CPU, cold")
-
-
-def check_fits(est: Estimate, n_a: int, n_b: int, available: Optional[float] = None, margin: float = 0.9) -> None:
-    """Refuse (:class:`DfmError`) a run whose estimated memory exceeds ``margin`` of ``available``
-    (default: :func:`available_memory`), naming the flag that makes it fit."""
-    available = available_memory() if available is None else available
-    if available is None or est.bytes <= margin * available:
-        return
-    big = max(int(n_a), int(n_b))
-    if est.proxy is None:
-        fit = estimate(n_a, n_b, ProxyConfig(above=0))
-        fix = (f"match through proxies: --proxy on (or --proxy_above {min(big - 1, PROXY_ABOVE):,}), about "
-               f"{_gb(fit.bytes)}")
-        if fit.bytes > margin * available:
-            fix = "no setting fits: decimate the meshes first"
-    else:
-        fix = "no setting fits: decimate the meshes first (or free memory)"
-    raise DfmError(f"not enough memory to match {int(n_a):,} and {int(n_b):,} vertices: about {_gb(est.bytes)} "
-                   f"needed, {_gb(available)} available; {fix}")

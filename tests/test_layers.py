@@ -22,8 +22,8 @@ LAYERS = {
     "assembly": ["model", "train_config", "train_step", "train", "checkpoint", "distributed", "adapt", "alignment", "inference",
                  "records", "evaluation", "preflight", "viz", "baselines", "comparison", "robustness", "reporting",
                  "reporting_demo", "rerender", "pretrained", "cli_match", "generalisation", "candidates", "cli_refine",
-                 "cli_train", "cli_adapt", "cli_eval", "scoring", "configs", "match_run", "proxy", "partial",
-                 "point_cloud"],
+                 "cli_train", "cli_adapt", "cli_eval", "scoring", "configs", "match_result", "match_run", "proxy",
+                 "proxy_cost", "partial", "point_cloud"],
 }
 ORDER = list(LAYERS)
 LAYER_OF = {m: layer for layer, mods in LAYERS.items() for m in mods}
@@ -137,16 +137,11 @@ def test_readme_layer_table_matches(graph):
     assert not wrong, wrong
 
 
-#: Lazy-import cycles allowed for now (the list should only shrink): Matcher.match hands large meshes to
-#: dfmjax.proxy, which runs the matcher's own path (dfmjax.match_run) on the proxies; to break by passing
-#: the staged match in instead of importing it.
-KNOWN_CYCLES = {"inference -> proxy -> inference", "inference -> proxy -> match_run -> inference",
-                "proxy -> match_run -> proxy"}
+#: Import cycles allowed (none: keep it so).
+KNOWN_CYCLES: set = set()
 
 #: Modules allowed over the limit for now, with the reason (the list should only shrink).
-KNOWN_LONG: dict = {  # module -> why it may stay long
-    "dfmjax.proxy": "the proxy build (sampling, regions, dual mesh, relaxation) and the lift in one module; to split",
-}
+KNOWN_LONG: dict = {}  # module -> why it may stay long
 
 
 def test_no_library_module_over_about_500_lines():

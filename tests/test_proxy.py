@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from dfmjax import cache, proxy, synthetic
+from dfmjax import cache, proxy, proxy_cost, synthetic
 from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, save_off, unique_edges, validate_mesh
 from dfmjax.subdivide import subdivide
@@ -98,18 +98,18 @@ def test_lifted_symmetry_agrees_with_the_coarse_map(shapes):
 
 def test_estimate_line_and_refusal():
     cfg = proxy.ProxyConfig()
-    big = proxy.estimate(1_000_000, 1_000_000, cfg)
-    assert big.proxy is cfg and big.seconds > 0 and big.bytes > proxy.FIXED_BYTES
-    line = proxy.estimate_line(big, 1_000_000, 1_000_000, available=20e9)
+    big = proxy_cost.estimate(1_000_000, 1_000_000, cfg)
+    assert big.proxy is cfg and big.seconds > 0 and big.bytes > proxy_cost.FIXED_BYTES
+    line = proxy_cost.estimate_line(big, 1_000_000, 1_000_000, available=20e9)
     assert line.startswith("estimate: matching 1,000,000 and 1,000,000 vertices through proxies")
     assert "GB of memory (20.0 GB available)" in line and "\n" not in line
-    direct = proxy.estimate(1_000_000, 1_000_000, None)
+    direct = proxy_cost.estimate(1_000_000, 1_000_000, None)
     assert direct.bytes > 2 * big.bytes and direct.seconds > 100 * big.seconds
     with pytest.raises(DfmError, match=r"not enough memory.*--proxy on"):
-        proxy.check_fits(direct, 1_000_000, 1_000_000, available=8e9)
-    proxy.check_fits(big, 1_000_000, 1_000_000, available=8e9)  # fits: no error
+        proxy_cost.check_fits(direct, 1_000_000, 1_000_000, available=8e9)
+    proxy_cost.check_fits(big, 1_000_000, 1_000_000, available=8e9)  # fits: no error
     with pytest.raises(DfmError, match="decimate"):
-        proxy.check_fits(big, 1_000_000, 1_000_000, available=1e9)
+        proxy_cost.check_fits(big, 1_000_000, 1_000_000, available=1e9)
     # which pairs go through proxies
     tiny = Mesh(np.eye(3), np.array([[0, 1, 2]]), "t")
     many = Mesh(np.zeros((30000, 3)), np.array([[0, 1, 2]]), "m")
