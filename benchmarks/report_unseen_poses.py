@@ -216,27 +216,37 @@ def main():
         md += markdown_table(["chooser", "seen direct", "seen symmetric", "seen self", "unseen direct",
                               "unseen symmetric", "unseen self", "unseen max direct", "AUC"], rows).splitlines() + [""]
     levers = {n: r for n, r in load_levers().items() if r}
-    if levers:
-        res["validation_levers"] = {}
-        md += ["## Test-time levers (validation records, before any test read)", "",
-               "`experiments/unseen_poses.py --lever tta` adapts the network on each pair alone with the unsupervised "
-               "loss (weights restored between pairs), `--lever collection` once on every validation shape; the other "
-               "candidates are the same jobs' records without the lever. Seconds: the adaptation per pair (collection: "
-               "once for all).", ""]
+    for part, title, intro in (
+            ("val", "Test-time levers (validation records, before any test read)",
+             "`experiments/unseen_poses.py --lever tta` adapts the network on each pair alone with the unsupervised "
+             "loss (weights restored between pairs), `--lever collection` once on every validation shape; the other "
+             "candidates are the same jobs' records without the lever. Seconds: the adaptation per pair (collection: "
+             "once for all)."),
+            ("test", "The lever chosen on validation, read once on a test split",
+             "Collection adaptation (200 steps, lr 1e-4, chosen above) on every test shape of the split, no label read; "
+             "the rows without it are the split's records above.")):
+        chosen = {n: r for n, r in levers.items() if (n.startswith("faust_val")) == (part == "val")}
+        if not chosen:
+            continue
+        res.setdefault("levers", {})[part] = {}
+        md += [f"## {title}", "", intro, ""]
         rows = []
-        for n, recs in levers.items():
+        for n, recs in chosen.items():
             lv = recs[0]["lever"]
-            res["validation_levers"][n] = {"lever": lv, "n_records": len(recs),
-                                          "adapt_s_mean": float(np.mean([r["adapt_s"] for r in recs])),
-                                          "rows": {label: s for label, s in lever_rows(recs)}}
+            res["levers"][part][n] = {"lever": lv, "n_records": len(recs),
+                                      "adapt_s_mean": float(np.mean([r["adapt_s"] for r in recs])),
+                                      "rows": {label: s for label, s in lever_rows(recs)}}
             for label, s in lever_rows(recs):
-                rows.append([f"{lv['name']}, {lv['steps']} steps, lr {lv['lr']:g} ({len(recs)} jobs)", label,
-                             *(fmt(s.get(g, {}).get(k)) for g in ("seen", "unseen") for k in ("direct", "symmetric")),
+                cols = ("seen", "unseen") if part == "val" else ("unseen",)
+                rows.append([f"{n}: {lv['name']}, {lv['steps']} steps, lr {lv['lr']:g} ({len(recs)} jobs)", label,
+                             *(fmt(s.get(g, {}).get(k)) for g in cols for k in NAME),
                              fmt(s.get("unseen", {}).get("max_pair_direct")),
                              str(sum(s.get(g, {}).get("n_failed", 0) for g in ("seen", "unseen"))),
                              fmt(float(np.mean([r["adapt_s"] for r in recs])))])
-        md += markdown_table(["lever", "maps", "seen direct", "seen symmetric", "unseen direct", "unseen symmetric",
-                              "unseen max direct", "failed maps", "adapt s"], rows).splitlines() + [""]
+        heads = ([f"{g} {k.replace('_', '-')}" for g in ("seen", "unseen") for k in NAME] if part == "val"
+                 else [k.replace("_", "-") for k in NAME])
+        md += markdown_table(["records", "maps", *heads, "max direct", "failed maps", "adapt s"],
+                             rows).splitlines() + [""]
     if test:
         step = 800
         n_groups = {g: sum(r["group"] == g for r in test) for g in ("unseen", "cross", "seen", "self")}
