@@ -230,23 +230,25 @@ def main():
             continue
         res.setdefault("levers", {})[part] = {}
         md += [f"## {title}", "", intro, ""]
-        rows = []
+        tables = {}  # columns -> rows: a FAUST_r file has seen and unseen columns, a TOSCA one unseen only
         for n, recs in chosen.items():
             lv = recs[0]["lever"]
+            summaries = lever_rows(recs)
             res["levers"][part][n] = {"lever": lv, "n_records": len(recs),
                                       "adapt_s_mean": float(np.mean([r["adapt_s"] for r in recs])),
-                                      "rows": {label: s for label, s in lever_rows(recs)}}
-            for label, s in lever_rows(recs):
-                cols = ("seen", "unseen") if part == "val" else ("unseen",)
-                rows.append([f"{n}: {lv['name']}, {lv['steps']} steps, lr {lv['lr']:g} ({len(recs)} jobs)", label,
-                             *(fmt(s.get(g, {}).get(k)) for g in cols for k in NAME),
-                             fmt(s.get("unseen", {}).get("max_pair_direct")),
-                             str(sum(s.get(g, {}).get("n_failed", 0) for g in ("seen", "unseen"))),
-                             fmt(float(np.mean([r["adapt_s"] for r in recs])))])
-        heads = ([f"{g} {k.replace('_', '-')}" for g in ("seen", "unseen") for k in NAME] if part == "val"
-                 else [k.replace("_", "-") for k in NAME])
-        md += markdown_table(["records", "maps", *heads, "max direct", "failed maps", "adapt s"],
-                             rows).splitlines() + [""]
+                                      "rows": dict(summaries)}
+            cols = tuple(g for g in ("seen", "unseen") if any(g in sm for _, sm in summaries))
+            for label, sm in summaries:
+                tables.setdefault(cols, []).append(
+                    [f"{n}: {lv['name']}, {lv['steps']} steps, lr {lv['lr']:g} ({len(recs)} jobs)", label,
+                     *(fmt(sm.get(g, {}).get(k)) for g in cols for k in NAME),
+                     fmt(sm.get("unseen", {}).get("max_pair_direct")),
+                     str(sum(sm.get(g, {}).get("n_failed", 0) for g in ("seen", "unseen"))),
+                     fmt(float(np.mean([r["adapt_s"] for r in recs])))])
+        for cols, rows in tables.items():
+            heads = [f"{g} {k.replace('_', '-')}" if len(cols) > 1 else k.replace("_", "-") for g in cols for k in NAME]
+            md += markdown_table(["records", "maps", *heads, "max direct", "failed maps", "adapt s"],
+                                 rows).splitlines() + [""]
     if test:
         step = 800
         n_groups = {g: sum(r["group"] == g for r in test) for g in ("unseen", "cross", "seen", "self")}
