@@ -44,6 +44,12 @@ COMMANDS = {
     "faust_test": "python experiments/unseen_poses.py --checkpoint benchmarks/runs/faust_unseen_poses/checkpoints/800 "
                   "--data_root runs/faust_unseen_poses --part test --n_landmarks 1000 --max_unseen 0 --max_per_group 8 "
                   "--max_self 10 --out benchmarks/results/unseen_poses/faust_test.jsonl",
+    "faust_val_2k": "python experiments/unseen_poses.py --checkpoint benchmarks/runs/faust_unseen_poses_2k/checkpoints/2000 "
+                    "--data_root runs/faust_unseen_poses --part val --n_landmarks 500 --max_per_group 8 "
+                    "--out benchmarks/results/unseen_poses/faust_val_2k.jsonl",
+    "faust_test_2k": "python experiments/unseen_poses.py --checkpoint benchmarks/runs/faust_unseen_poses_2k/checkpoints/2000 "
+                     "--data_root runs/faust_unseen_poses --part test --n_landmarks 1000 --max_unseen 0 --max_per_group 8 "
+                     "--max_self 10 --out benchmarks/results/unseen_poses/faust_test_2k.jsonl",
     "tosca_three_species": "python experiments/unseen_poses.py --checkpoint benchmarks/runs/tosca_unseen_species "
                            "--data_root runs/tosca_unseen_species --part test --n_landmarks 1000 "
                            "--out benchmarks/results/unseen_poses/tosca_three_species.jsonl",
@@ -277,6 +283,38 @@ def main():
         md += markdown_table(["row", "seen direct", "seen symmetric", "seen self", "unseen direct", "unseen symmetric",
                               "unseen self", "unseen max direct", "unseen failed maps", "unseen / seen"],
                              rows).splitlines() + [""]
+    val2k, test2k = load("faust_val_2k"), load("faust_test_2k")
+    if val2k:
+        md += ["## The leave-pose-out model at the recipe's 2,000 steps", "",
+               "The same run trained on from step 800 to 2,000 (`benchmarks/runs/faust_unseen_poses_2k`). The step is "
+               "chosen on validation (the default path's unseen-pose direct error); the test is read for the chosen "
+               "step only.", ""]
+        both = {800: summary(val, "default"), 2000: summary(val2k, "default")}
+        chosen_step = min(both, key=lambda st: both[st].get("unseen", {}).get("direct", float("inf")))
+        res["validation_step_choice"] = {"by": "default path, unseen direct", "chosen": chosen_step,
+                                         "summaries": {str(k): v for k, v in both.items()}}
+        md += markdown_table(["step (validation)", "unseen direct", "unseen symmetric", "unseen max direct", "chosen"],
+                             [[str(st), fmt(sm.get("unseen", {}).get("direct")), fmt(sm.get("unseen", {}).get("symmetric")),
+                               fmt(sm.get("unseen", {}).get("max_pair_direct")), "yes" if st == chosen_step else ""]
+                              for st, sm in both.items()]).splitlines() + [""]
+        if test2k:
+            rows = []
+            for name, rule in (("network (guided refinement), step 2000", "network"),
+                               ("default path, step 2000", "default")):
+                sm = summary(test2k, rule)
+                seen, unseen = sm.get("seen", {}), sm.get("unseen", {})
+                ratio = {k: (unseen[k] / seen[k] if seen.get(k) and unseen.get(k) else None) for k in NAME}
+                res["rows"][name] = {"default": False, "seen": {k: seen.get(k) for k in NAME},
+                                     "unseen": {**{k: unseen.get(k) for k in NAME},
+                                                "max_pair_direct": unseen.get("max_pair_direct")},
+                                     "n_pairs_unseen": unseen.get("n_pairs"), "n_failed_unseen": unseen.get("n_failed"),
+                                     "unseen_over_seen": ratio, "command": COMMANDS["faust_test_2k"]}
+                rows.append([name, *(fmt(seen.get(k)) for k in NAME), *(fmt(unseen.get(k)) for k in NAME),
+                             fmt(unseen.get("max_pair_direct")), fmt(unseen.get("n_failed")),
+                             " / ".join(fmt(ratio[k]) for k in NAME)])
+            md += markdown_table(["row (test)", "seen direct", "seen symmetric", "seen self", "unseen direct",
+                                  "unseen symmetric", "unseen self", "unseen max direct", "unseen failed maps",
+                                  "unseen / seen"], rows).splitlines() + [""]
     dev = val + test + tosca3
     if dev:
         conf = confidence_figures(dev, cfg)
