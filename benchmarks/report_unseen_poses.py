@@ -287,9 +287,11 @@ def main():
     if val2k:
         md += ["## The leave-pose-out model at the recipe's 2,000 steps", "",
                "The same run trained on from step 800 to 2,000 (`benchmarks/runs/faust_unseen_poses_2k`). The step is "
-               "chosen on validation (the default path's unseen-pose direct error); the test is read for the chosen "
-               "step only.", ""]
-        both = {800: summary(val, "default"), 2000: summary(val2k, "default")}
+               "chosen on validation (the default path's unseen-pose direct error, on the validation jobs both steps' "
+               "records hold); the test is read for the chosen step only.", ""]
+        common = {(r["source"], r["target"]) for r in val} & {(r["source"], r["target"]) for r in val2k}
+        same = lambda recs: [r for r in recs if (r["source"], r["target"]) in common]  # noqa: E731
+        both = {800: summary(same(val), "default"), 2000: summary(same(val2k), "default")}
         chosen_step = min(both, key=lambda st: both[st].get("unseen", {}).get("direct", float("inf")))
         res["validation_step_choice"] = {"by": "default path, unseen direct", "chosen": chosen_step,
                                          "summaries": {str(k): v for k, v in both.items()}}
