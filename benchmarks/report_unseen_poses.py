@@ -168,6 +168,25 @@ def confidence_figures(records: List[Dict], cfg: CandidateConfig) -> Dict:
             "n_flagged_returned": len(flagged), "mean_error_flagged": float(np.mean(flagged)) if flagged else None}
 
 
+def test_row(records: List[Dict], rule: str, default: bool, command: str):
+    """``(JSON row, markdown cells)`` of one leave-pose-out test row: seen and unseen means of the
+    maps ``rule`` keeps (:func:`pick`), the worst unseen pair, the failed maps, unseen / seen."""
+    s = summary(records, rule)
+    seen, unseen = s.get("seen", {}), s.get("unseen", {})
+    ratio = {k: (unseen[k] / seen[k] if seen.get(k) and unseen.get(k) else None) for k in NAME}
+    row = {"default": default, "seen": {k: seen.get(k) for k in NAME},
+           "unseen": {**{k: unseen.get(k) for k in NAME}, "max_pair_direct": unseen.get("max_pair_direct")},
+           "n_pairs_unseen": unseen.get("n_pairs"), "n_failed_unseen": unseen.get("n_failed"), "command": command,
+           "unseen_over_seen": ratio}
+    cells = [*(fmt(seen.get(k)) for k in NAME), *(fmt(unseen.get(k)) for k in NAME),
+             fmt(unseen.get("max_pair_direct")), fmt(unseen.get("n_failed")), " / ".join(fmt(ratio[k]) for k in NAME)]
+    return row, cells
+
+
+TEST_HEADS = ["seen direct", "seen symmetric", "seen self", "unseen direct", "unseen symmetric", "unseen self",
+              "unseen max direct", "unseen failed maps", "unseen / seen"]
+
+
 def load_levers() -> Dict[str, List[Dict]]:
     """``{file stem: records}`` of ``unseen_poses/levers/*.jsonl`` (``experiments/unseen_poses.py --lever``)."""
     folder = os.path.join(RECORDS, "levers")
@@ -268,21 +287,10 @@ def main():
                                     ("axiomatic (WKS + orientation term, ZoomOut)", "axiomatic", False),
                                     (f"default path: per map {cfg.energy} with margin {cfg.margin}", "chosen", True),
                                     ("oracle (the better candidate by the labels)", "oracle", False)):
-            s = summary(test, "default" if rule == "chosen" else rule)
-            seen, unseen = s.get("seen", {}), s.get("unseen", {})
-            res["rows"][name] = {"default": default,
-                                 "seen": {k: seen.get(k) for k in NAME},
-                                 "unseen": {**{k: unseen.get(k) for k in NAME}, "max_pair_direct": unseen.get("max_pair_direct")},
-                                 "n_pairs_unseen": unseen.get("n_pairs"), "n_failed_unseen": unseen.get("n_failed"),
-                                 "command": COMMANDS["faust_test"]}
-            ratio = {k: (unseen[k] / seen[k] if seen.get(k) and unseen.get(k) else None) for k in NAME}
-            res["rows"][name]["unseen_over_seen"] = ratio
-            rows.append([name + (" **(default)**" if default else ""), *(fmt(seen.get(k)) for k in NAME),
-                         *(fmt(unseen.get(k)) for k in NAME), fmt(unseen.get("max_pair_direct")),
-                         fmt(unseen.get("n_failed")), " / ".join(fmt(ratio[k]) for k in NAME)])
-        md += markdown_table(["row", "seen direct", "seen symmetric", "seen self", "unseen direct", "unseen symmetric",
-                              "unseen self", "unseen max direct", "unseen failed maps", "unseen / seen"],
-                             rows).splitlines() + [""]
+            res["rows"][name], cells = test_row(test, "default" if rule == "chosen" else rule, default,
+                                                COMMANDS["faust_test"])
+            rows.append([name + (" **(default)**" if default else ""), *cells])
+        md += markdown_table(["row", *TEST_HEADS], rows).splitlines() + [""]
     val2k, test2k = load("faust_val_2k"), load("faust_test_2k")
     if val2k:
         md += ["## The leave-pose-out model at the recipe's 2,000 steps", "",
@@ -303,20 +311,9 @@ def main():
             rows = []
             for name, rule in (("network (guided refinement), step 2000", "network"),
                                ("default path, step 2000", "default")):
-                sm = summary(test2k, rule)
-                seen, unseen = sm.get("seen", {}), sm.get("unseen", {})
-                ratio = {k: (unseen[k] / seen[k] if seen.get(k) and unseen.get(k) else None) for k in NAME}
-                res["rows"][name] = {"default": False, "seen": {k: seen.get(k) for k in NAME},
-                                     "unseen": {**{k: unseen.get(k) for k in NAME},
-                                                "max_pair_direct": unseen.get("max_pair_direct")},
-                                     "n_pairs_unseen": unseen.get("n_pairs"), "n_failed_unseen": unseen.get("n_failed"),
-                                     "unseen_over_seen": ratio, "command": COMMANDS["faust_test_2k"]}
-                rows.append([name, *(fmt(seen.get(k)) for k in NAME), *(fmt(unseen.get(k)) for k in NAME),
-                             fmt(unseen.get("max_pair_direct")), fmt(unseen.get("n_failed")),
-                             " / ".join(fmt(ratio[k]) for k in NAME)])
-            md += markdown_table(["row (test)", "seen direct", "seen symmetric", "seen self", "unseen direct",
-                                  "unseen symmetric", "unseen self", "unseen max direct", "unseen failed maps",
-                                  "unseen / seen"], rows).splitlines() + [""]
+                res["rows"][name], cells = test_row(test2k, rule, False, COMMANDS["faust_test_2k"])
+                rows.append([name, *cells])
+            md += markdown_table(["row (test)", *TEST_HEADS], rows).splitlines() + [""]
     dev = val + test + tosca3
     if dev:
         conf = confidence_figures(dev, cfg)

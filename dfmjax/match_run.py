@@ -59,19 +59,19 @@ def staged_match(matcher, mesh_a, mesh_b, which: Optional[Sequence[str]] = None,
                                       feats_b=feats[1])
 
 
-def match_large(matcher, mesh_a, mesh_b, which: Sequence[str] = None, refine: bool = True,
-                adapt=None, align_to=None, cfg=None, progress=None,
-                warn_partial: bool = True):
+def match_large(matcher, mesh_a, mesh_b, which: Sequence[str] = None, refine: bool = True, adapt=None,
+                align_to=None, cfg=None, progress=None, warn_partial: bool = True):
     """:meth:`Matcher.match` through proxies: proxies of both meshes (:func:`dfmjax.proxy.proxy_of`,
     cached), the matcher's own path on them (alignment and test-time adaptation too, on the
     proxies), the maps lifted to every vertex (:func:`dfmjax.proxy.lift_result`). ``cfg``: a
-    :class:`dfmjax.proxy.ProxyConfig` (default its defaults). ``progress``: a :class:`dfmjax.progress.Progress` for stage
-    lines (default: silent); ``warn_partial``: warn of a partial shape as :meth:`Matcher.match` does."""
+    :class:`dfmjax.proxy.ProxyConfig` (default its defaults); ``progress``: a
+    :class:`dfmjax.progress.Progress` for stage lines (default: silent); ``warn_partial``: warn of
+    a partial shape as :meth:`Matcher.match` does."""
     cfg = cfg or proxies.ProxyConfig()
     progress = progress or Progress(False)
     which = POINT_MAPS if which is None else tuple(which)
     if warn_partial:  # Matcher.match's warning, on the full meshes
-        warn_if_partial(mesh_a, mesh_b, stacklevel=3)
+        warn_if_partial(mesh_a, mesh_b)
     shapes = []
     for mesh in (mesh_a, mesh_b):
         if shapes and mesh is mesh_a:
@@ -168,8 +168,7 @@ def run_match(matcher, mesh_a, mesh_b, which: Optional[Sequence[str]] = None, re
                 return got
     warn_if_partial(mesh_a, mesh_b)
     if cfg is not None:
-        result = match_large(matcher, mesh_a, mesh_b, which, refine, cfg=cfg, progress=progress,
-                                     warn_partial=False)
+        result = match_large(matcher, mesh_a, mesh_b, which, refine, cfg=cfg, progress=progress, warn_partial=False)
     else:
         result = staged_match(matcher, mesh_a, mesh_b, which, refine, progress)
     if path is not None:
