@@ -50,6 +50,14 @@ COMMANDS = {
     "faust_test_2k": "python experiments/unseen_poses.py --checkpoint benchmarks/runs/faust_unseen_poses_2k/checkpoints/2000 "
                      "--data_root runs/faust_unseen_poses --part test --n_landmarks 1000 --max_unseen 0 --max_per_group 8 "
                      "--max_self 10 --out benchmarks/results/unseen_poses/faust_test_2k.jsonl",
+    "faust_val_deform": "python experiments/unseen_poses.py --checkpoint "
+                        "benchmarks/runs/faust_unseen_poses_deform/checkpoints/2000 --data_root runs/faust_unseen_poses "
+                        "--part val --n_landmarks 500 --max_per_group 8 "
+                        "--out benchmarks/results/unseen_poses/faust_val_deform.jsonl",
+    "faust_test_deform": "python experiments/unseen_poses.py --checkpoint "
+                         "benchmarks/runs/faust_unseen_poses_deform/checkpoints/2000 --data_root runs/faust_unseen_poses "
+                         "--part test --n_landmarks 1000 --max_unseen 0 --max_per_group 8 --max_self 10 "
+                         "--out benchmarks/results/unseen_poses/faust_test_deform.jsonl",
     "tosca_three_species": "python experiments/unseen_poses.py --checkpoint benchmarks/runs/tosca_unseen_species "
                            "--data_root runs/tosca_unseen_species --part test --n_landmarks 1000 "
                            "--out benchmarks/results/unseen_poses/tosca_three_species.jsonl",
@@ -312,6 +320,32 @@ def main():
             for name, rule in (("network (guided refinement), step 2000", "network"),
                                ("default path, step 2000", "default")):
                 res["rows"][name], cells = test_row(test2k, rule, False, COMMANDS["faust_test_2k"])
+                rows.append([name, *cells])
+            md += markdown_table(["row (test)", *TEST_HEADS], rows).splitlines() + [""]
+    val_deform, test_deform = load("faust_val_deform"), load("faust_test_deform")
+    if val2k and val_deform:
+        md += ["## Training lever: deformation augmentation", "",
+               "The same recipe and 2,000 steps on a training set that adds 4 randomly deformed copies of each fitting "
+               "shape (`faust_unseen_poses_deform.py`, `dfmjax.deform`: a low-frequency eigenfunction displacement "
+               "and two local scalings, mean edge strain 0.11; `benchmarks/runs/faust_unseen_poses_deform`), against "
+               "the run without it at the same step. Chosen on validation by the default path's unseen-pose direct "
+               "error on the jobs both records hold; the test is read for the chosen model only.", ""]
+        common = {(r["source"], r["target"]) for r in val2k} & {(r["source"], r["target"]) for r in val_deform}
+        same = lambda recs: [r for r in recs if (r["source"], r["target"]) in common]  # noqa: E731
+        both = {"no augmentation": summary(same(val2k), "default"), "deformation": summary(same(val_deform), "default")}
+        kept = min(both, key=lambda k: both[k].get("unseen", {}).get("direct", float("inf")))
+        res["training_lever_choice"] = {"by": "default path, unseen direct (validation)", "chosen": kept,
+                                        "summaries": both}
+        md += markdown_table(["training (validation, default path)", "seen direct", "seen symmetric", "seen self",
+                              "unseen direct", "unseen symmetric", "unseen self", "unseen max direct", "chosen"],
+                             [[k, *(fmt(sm.get(g, {}).get(n)) for g in ("seen", "unseen") for n in NAME),
+                               fmt(sm.get("unseen", {}).get("max_pair_direct")), "yes" if k == kept else ""]
+                              for k, sm in both.items()]).splitlines() + [""]
+        if test_deform:
+            rows = []
+            for name, rule in (("network (guided refinement), deformation augmentation", "network"),
+                               ("default path, deformation augmentation", "default")):
+                res["rows"][name], cells = test_row(test_deform, rule, False, COMMANDS["faust_test_deform"])
                 rows.append([name, *cells])
             md += markdown_table(["row (test)", *TEST_HEADS], rows).splitlines() + [""]
     dev = val + test + tosca3

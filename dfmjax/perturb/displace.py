@@ -12,7 +12,7 @@ from dfmjax.mesh import Mesh, edge_graph, mean_edge_length, vertex_normals
 from dfmjax.perturb.common import LOCAL_SCALE, NOISE_SIGMA, SHOT_AMPLITUDE, SHOT_FRACTION, SeedLike, _finish, _prepare
 from dfmjax.perturb.record import Perturbed
 
-__all__ = ["add_noise", "add_shot_noise", "scale_locally"]
+__all__ = ["add_noise", "add_shot_noise", "scale_locally", "scale_ball"]
 
 
 def add_noise(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
@@ -53,6 +53,18 @@ def add_shot_noise(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, 
                    {"spikes": idx, "amplitude_unit": amp})
 
 
+def scale_ball(v: np.ndarray, graph, centre: int, radius: float, factor: float) -> np.ndarray:
+    """``(n, 3)`` positions with the geodesic ball of ``radius`` around vertex ``centre`` scaled.
+
+    A vertex at graph distance ``d < radius`` (``graph``: :func:`dfmjax.mesh.edge_graph`) moves to
+    ``c + (x - c) * (1 + (factor - 1) * w)``, ``w = (1 - (d/r)^2)^2``, ``c`` the ``w``-weighted
+    centroid of the ball; the others stay."""
+    d = csgraph.dijkstra(graph, indices=centre, limit=radius)
+    w = np.where(d < radius, (1.0 - (np.minimum(d, radius) / radius) ** 2) ** 2, 0.0)
+    c = (w[:, None] * v).sum(0) / w.sum()
+    return c + (v - c) * (1.0 + (factor - 1.0) * w)[:, None]
+
+
 def scale_locally(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, seed: SeedLike,
                   radius: float = 0.15, factor: Optional[float] = None) -> Perturbed:
     """Smoothly scale a geodesic ball around a random vertex (a limb made thicker).
@@ -64,10 +76,7 @@ def scale_locally(mesh: Mesh, landmarks: Mapping[str, np.ndarray], level: int, s
     """
     lms, frame, v, f, rng = _prepare(mesh, landmarks, level, seed)
     centre = int(rng.integers(len(v)))
-    d = csgraph.dijkstra(edge_graph(v, f), indices=centre, limit=radius)
-    w = np.where(d < radius, (1.0 - (np.minimum(d, radius) / radius) ** 2) ** 2, 0.0)
-    c = (w[:, None] * v).sum(0) / w.sum()
     s = LOCAL_SCALE[level - 1] if factor is None else float(factor)
-    vn = c + (v - c) * (1.0 + (s - 1.0) * w)[:, None]
+    vn = scale_ball(v, edge_graph(v, f), centre, radius, s)
     return _finish("local_scale", level, mesh, frame, v, f, vn, f, np.arange(len(v)), lms, None,
                    {"centre": centre, "radius_unit": radius, "factor": s})
