@@ -1,27 +1,33 @@
-"""The matcher on one 5k-vertex FAUST_r pair: cold (new shapes) and warm (prepared shapes), by stage.
+"""The matcher on one 5k-vertex FAUST_r pair, cold and warm, every refinement preset, with its peer.
 
-    python benchmarks/bench_matcher.py --checkpoint dfmjax/pretrained/faust --repeats 5
+    python benchmarks/bench_matcher.py --repeats 3
 
-Stages, each timed on its own (medians over ``--repeats`` after one warm-up call, which
-holds the jit compilation and is reported separately):
+The model is ``Matcher.pretrained()`` (the shipped default, ``faust``) unless ``--checkpoint``
+names another. Times are medians over ``--repeats`` after one warm-up call that holds the jit
+compilations (reported apart as ``*_first_call_s``):
 
-* ``cold_per_shape_s``: ``Matcher.prepare`` + ``descriptors`` of a shape never seen (an
-  empty cache: eigenbasis, backbone operators, WKS, network forward), per shape;
-* ``warm_raw_s``: ``match_prepared`` of the prepared pair, six raw point maps (the maps'
-  solve and the spectral nearest neighbours);
-* ``warm_zoomout_s``: the same with ZoomOut 30 -> 100 on all six maps (the paper's
-  protocol: every vertex, step 1);
-* ``warm_zoomout_fast_s``: the same with ``Matcher.FAST`` refinement (ZoomOut's
-  iterations on ``--fast_samples`` farthest-point samples per shape, 5 eigenfunctions a
-  step, the last point map on every vertex; its accuracy against the protocol on the
-  validation split is in ``refine_ablation.md``, row ``sub2000_step5``).
+* ``cold_per_shape_s``: ``Matcher.prepare`` + descriptors of a shape never seen (an empty
+  cache: eigenbasis, backbone operators, WKS, the axiomatic candidates' operators, network
+  forward), per shape;
+* ``warm_default_s``: ``match_prepared`` of the prepared pair with everything a plain
+  ``Matcher.pretrained().match(a, b)`` does: the six network maps refined with the model's
+  default preset (``guided``), the axiomatic candidates refined, the energies and the choice;
+* ``warm_network_only_s``: the same without candidates (the preset alone);
+* ``warm_raw_s``: the six raw point maps (no refinement);
+* ``warm_paper_s``: the paper's ZoomOut 30 -> 100 on every vertex, step 1 (``--refinement paper``);
+* ``warm_fast_s``: ``Matcher.FAST`` (ZoomOut on ``--fast_samples`` farthest-point samples, step 5);
+* the peer, ``pyfm_axiomatic_s``: pyFM 1.3's axiomatic pipeline on the same pair (its WKS
+  descriptors, ``fit`` with the orientation term, ``zoomout_refine`` 30 -> 100) for the direct and
+  the symmetric map and the source's self-symmetry, the maps its pipeline can give, with its
+  pre-processing of both meshes in ``pyfm_process_s`` (pyFM is the test extra's ``pyfmaps``).
 
-Writes ``benchmarks/results/matcher.json``.
+Writes ``benchmarks/results/matcher.json``; the load average is recorded beside the times.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import sys
@@ -35,74 +41,76 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", default=os.path.join(REPO, "dfmjax", "pretrained", "faust_wks"))
+    ap.add_argument("--checkpoint", default="faust", help="a registered name or a checkpoint folder")
     ap.add_argument("--data_root", default=os.path.join(REPO, "..", "shared", "data", "FAUST_r"))
     ap.add_argument("--pair", default="tr_reg_080,tr_reg_081")
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--fast_samples", type=int, default=2000)
+    ap.add_argument("--no_peer", action="store_true", help="skip pyFM")
     ap.add_argument("--out", default=os.path.join(REPO, "benchmarks", "results", "matcher.json"))
     a = ap.parse_args()
-    from dfmjax import cache
-
     import jax
 
     from _common import run_info, write_result
+    from dfmjax import cache
     from dfmjax.datasets import ShapeDataset
     from dfmjax.inference import Matcher
+    from dfmjax.refine import PRESETS
 
     ds = ShapeDataset(a.data_root)
     names = a.pair.split(",")
     meshes = [ds.mesh(n) for n in names]
-    matcher = Matcher.from_checkpoint(a.checkpoint)
+    default = Matcher.pretrained(a.checkpoint)
+    res = {"command": "python benchmarks/bench_matcher.py " + " ".join(sys.argv[1:]), "checkpoint": a.checkpoint,
+           "pair": names, "n_vertices": [m.n_vertices for m in meshes], "repeats": a.repeats,
+           "refinement": dataclasses.asdict(default.refinement), "candidates": default.candidates is not None}
 
     def cold(mesh):
         cache.set_cache_dir(tempfile.mkdtemp(prefix="bench-matcher-"))  # nothing cached
         t0 = time.time()
-        p = matcher.prepare(mesh)
-        jax.block_until_ready(matcher.descriptors(p))
-        return time.time() - t0, p
+        p = default.prepare(mesh)
+        jax.block_until_ready(default.descriptors(p))
+        return time.time() - t0
 
-    first_cold, _ = cold(meshes[0])  # includes the descriptor compilation
-    cold_times = []
-    for i in range(a.repeats):
-        dt, _ = cold(meshes[i % 2])
-        cold_times.append(dt)
-    pa, pb = matcher.prepare(meshes[0]), matcher.prepare(meshes[1])
-    da, db = matcher.descriptors(pa), matcher.descriptors(pb)
-
-    def warm(refine, m=matcher, p=(pa, pb)):
+    res["cold_first_call_s"] = cold(meshes[0])  # holds the descriptor compilation
+    times = [cold(meshes[i % 2]) for i in range(a.repeats)]
+    res["cold_per_shape_s"], res["cold_all"] = statistics.median(times), times
+    cache.set_cache_dir(tempfile.mkdtemp(prefix="bench-matcher-"))
+    plain = dict(candidates=None)
+    fast = dataclasses.replace(PRESETS["fast"], n_samples=a.fast_samples)
+    variants = (("warm_default_s", default, True),
+                ("warm_network_only_s", Matcher.pretrained(a.checkpoint, **plain), True),
+                ("warm_raw_s", Matcher.pretrained(a.checkpoint, **plain), False),
+                ("warm_paper_s", Matcher.pretrained(a.checkpoint, refinement=PRESETS["paper"], **plain), True),
+                ("warm_fast_s", Matcher.pretrained(a.checkpoint, refinement=fast, **plain), True))
+    for key, m, refine in variants:
+        pa, pb = (m.prepare(x) for x in meshes)  # each matcher prepares what its refinement needs
         t0 = time.time()
-        m.match_prepared(*p, refine=refine, desc_a=da, desc_b=db)
-        first = time.time() - t0
-        ts = []
+        m.match_prepared(pa, pb, refine=refine)
+        res[key.replace("_s", "_first_call_s")] = time.time() - t0
+        times = []
         for _ in range(a.repeats):
             t0 = time.time()
-            m.match_prepared(*p, refine=refine, desc_a=da, desc_b=db)
-            ts.append(time.time() - t0)
-        return first, ts
+            r = m.match_prepared(pa, pb, refine=refine)
+            times.append(time.time() - t0)
+        res[key], res[key.replace("_s", "_all")] = statistics.median(times), times
+        if m is default:
+            res["chosen"], res["confidence"] = r.chosen, r.confidence
+    if not a.no_peer:
+        from pyfm_peer import _pyfm_mesh, pyfm_maps
 
-    raw_first, raw = warm(False)
-    zo_first, zo = warm(True)
-    import dataclasses
-
-    fast_cfg = dataclasses.replace(Matcher.FAST, n_samples=a.fast_samples)
-    fast = Matcher(matcher.model, matcher.params, refinement=fast_cfg)
-    fast_first, fast_zo = warm(True, fast, (fast.prepare(meshes[0]), fast.prepare(meshes[1])))
-    res = dict(info=run_info(), checkpoint=os.path.relpath(os.path.abspath(a.checkpoint), REPO), pair=names,
-               n_vertices=[m.n_vertices for m in meshes], repeats=a.repeats,
-               cold_per_shape_s=round(statistics.median(cold_times), 3), cold_first_call_s=round(first_cold, 2),
-               warm_raw_s=round(statistics.median(raw), 3), warm_raw_first_call_s=round(raw_first, 2),
-               warm_zoomout_s=round(statistics.median(zo), 3), warm_zoomout_first_call_s=round(zo_first, 2),
-               warm_zoomout_fast_s=round(statistics.median(fast_zo), 3), fast_samples=a.fast_samples,
-               fast_step=fast_cfg.step,
-               warm_zoomout_fast_first_call_s=round(fast_first, 2),
-               all_times={"cold": cold_times, "warm_raw": raw, "warm_zoomout": zo, "warm_zoomout_fast": fast_zo},
-               targets={"warm_raw_s": 1.0, "warm_zoomout_s": 3.0, "cold_per_shape_s": 10.0})
-    print(f"cold {res['cold_per_shape_s']} s/shape, warm raw {res['warm_raw_s']} s, warm + ZoomOut "
-          f"{res['warm_zoomout_s']} s, fast ZoomOut ({a.fast_samples} samples, step {fast_cfg.step}) {res['warm_zoomout_fast_s']} s "
-          f"(first calls with compilation: {first_cold:.1f} / {raw_first:.1f} / "
-          f"{zo_first:.1f} s); load {res['info']['load_average']}")
+        paths = [ds.mesh_path(n) for n in names]
+        t0 = time.time()
+        pm = {p: _pyfm_mesh(p, 200) for p in paths}
+        res["pyfm_process_s"] = time.time() - t0
+        t0 = time.time()
+        pyfm_maps(paths[0], paths[1], kinds=("direct", "symmetric", "self_symmetry"), meshes=pm)
+        res["pyfm_axiomatic_s"] = time.time() - t0
+        res["ratio_pyfm_over_default"] = res["pyfm_axiomatic_s"] / res["warm_default_s"]
+    res["targets"] = {"warm_default_s": 60.0, "cold_per_shape_s": 15.0}
+    res["info"] = run_info()
     write_result(a.out, res)
+    print({k: round(v, 2) for k, v in res.items() if k.endswith("_s")})
 
 
 if __name__ == "__main__":
