@@ -213,8 +213,8 @@ PAPER = KPConvConfig(
 
 #: Narrower (F = 48), shallower (4 levels) network for a 2-core CPU, same descriptor
 #: size: ~2.0M parameters; experiments/train.py runs 0.52 steps/s with it on the shared
-#: 2-core machine (benchmarks/results/train_speed_kpconv.json; kpconv.json's timings are
-#: stale, from before the training-speed work).
+#: 2-core machine (benchmarks/results/train_speed_kpconv.json); one step of 4 pairs 0.89 s
+#: against the paper preset's 4.07 s (kpconv.json).
 CPU = KPConvConfig(
     first_subsampling_dl=0.03,
     num_levels=4,
