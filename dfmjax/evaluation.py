@@ -128,7 +128,12 @@ def evaluate(
     stages = ["raw"] + (["readout"] if readout else []) + (["zoomout"] if refine else [])
     pair_kinds = (("direct", "direct_ab"), ("symmetric", "symmetric_ab"))
     self_kinds = (("self_symmetry", "self_a"),)
-    jobs = [(pairs[i][0], pairs[i][1], pair_kinds) for i in my_pairs] + [(n, n, self_kinds) for n in my_shapes]
+    # one job per ordered (a, b): a self-pair (a, a) of ``pairs`` and a's self-symmetry share one
+    # match, and the job scores the kinds of both
+    by_key: Dict[Tuple[str, str], tuple] = {}
+    for a, b, kinds in [(pairs[i][0], pairs[i][1], pair_kinds) for i in my_pairs] + [(n, n, self_kinds) for n in my_shapes]:
+        by_key[(a, b)] = by_key.get((a, b), ()) + tuple(k for k in kinds if k not in by_key.get((a, b), ()))
+    jobs = [(a, b, kinds) for (a, b), kinds in by_key.items()]
     store, done = None, {}
     if records_dir:
         from dfmjax.records import PairRecords, settings_digest
@@ -141,9 +146,9 @@ def evaluate(
             **({} if landmark_rows is None else {"rows": np.asarray(landmark_rows).tolist()}),
             **({} if geodesic_cutoff is None else {"cutoff": float(geodesic_cutoff)}),
             **({} if geodesic_mesh is None else {"geo_src": [geodesic_mesh(n).name for n in names]})))
-        for a, b, _ in jobs:
+        for a, b, kinds in jobs:
             rec = store.load(a, b)
-            if rec is not None and all(st in rec for st in stages):
+            if rec is not None and all(st in rec and all(k in rec[st] for k, _ in kinds) for st in stages):
                 done[(a, b)] = rec
     todo = [j for j in jobs if (j[0], j[1]) not in done]
     my_names = sorted({n for a, b, _ in todo for n in (a, b)})
@@ -189,12 +194,12 @@ def evaluate(
         if store is not None:
             store.save(a, b, rec)
         done[(a, b)] = rec
-    records = [done[(a, b)] for a, b, _ in jobs]
-    parts = dist.gather_objects((my_pairs, my_shapes, records)) if n_parts > 1 else [(my_pairs, my_shapes, records)]
+    mine = ([done[pairs[i]] for i in my_pairs], [done[(n, n)] for n in my_shapes])
+    parts = dist.gather_objects((my_pairs, my_shapes, mine)) if n_parts > 1 else [(my_pairs, my_shapes, mine)]
     pair_rec, shape_rec = {}, {}
-    for mp, ms, recs in parts:
-        pair_rec.update(zip(mp, recs[: len(mp)]))
-        shape_rec.update(zip(ms, recs[len(mp):]))
+    for mp, ms, (rp, rs) in parts:
+        pair_rec.update(zip(mp, rp))
+        shape_rec.update(zip(ms, rs))
 
     # assembly, in the order of ``pairs`` and of the sorted shape names
     out = {s: {"per_pair": [], "per_shape": []} for s in stages}
@@ -205,8 +210,8 @@ def evaluate(
         for stage in stages:
             os.makedirs(save_maps if stage == "zoomout" else os.path.join(save_maps, stage), exist_ok=True)
 
-    def emit(stage, rec, row, stem):
-        for kind, (e, p2p) in rec[stage].items():
+    def emit(stage, rec, row, stem, kinds):
+        for kind, (e, p2p) in ((k, rec[stage][k]) for k, _ in kinds):
             lm_err[stage][kind].append(e)
             row[kind] = float(100 * e.mean())
             if write:
@@ -217,13 +222,13 @@ def evaluate(
     for i, (a, b) in enumerate(pairs):
         for stage in stages:
             row = {"source": a, "target": b}
-            emit(stage, pair_rec[i], row, f"{a}__{b}")
+            emit(stage, pair_rec[i], row, f"{a}__{b}", pair_kinds)
             out[stage]["per_pair"].append(row)
     for n in names:
         if n in shape_rec:
             for stage in stages:
                 row = {"shape": n}
-                emit(stage, shape_rec[n], row, n)
+                emit(stage, shape_rec[n], row, n, self_kinds)
                 out[stage]["per_shape"].append(row)
     for stage in stages:
         pp, ps = out[stage]["per_pair"], out[stage]["per_shape"]

@@ -206,6 +206,24 @@ def test_matcher_feature_guided_refinement(family, trained, tmp_path):
     np.testing.assert_array_equal(saved, r.refined["direct_ab"])
 
 
+def test_evaluate_scores_a_self_pair_and_the_self_symmetry_of_the_same_shape(family, trained, tmp_path):
+    """A pairs list with the self-pair (a, a) (the 400-pair convention) beside a's self-symmetry:
+    one match serves both, the pair row has its direct and symmetric errors and the shape row
+    its self-symmetry, and a rerun from the records gives the same figures."""
+    wd, params = trained
+    a, b = family.split("test")[:2]
+    m = Matcher.from_checkpoint(wd, k_refine=0)
+    kw = dict(refine=False, geodesics="dijkstra", progress=False, records_dir=str(tmp_path / "rec"))
+    res = evaluate(m, family, [(a, a), (a, b)], **kw)["raw"]
+    rows = res["per_pair"]
+    assert [(r["source"], r["target"]) for r in rows] == [(a, a), (a, b)]
+    assert all(set(r) == {"source", "target", "direct", "symmetric"} for r in rows)
+    assert rows[0]["direct"] < 0.5 * rows[1]["direct"]  # a shape against itself: its map is close to the identity
+    assert [r["shape"] for r in res["per_shape"]] == [a, b]
+    again = evaluate(m, family, [(a, a), (a, b)], **kw)["raw"]
+    assert again["per_pair"] == rows and again["per_shape"] == res["per_shape"]
+
+
 def test_evaluate_script_with_the_recommended_refinement(family, trained, tmp_path):
     """experiments/evaluate.py end to end with faust_wks_point's refinement flags (per-map guide
     weights, involutive self maps, the pair's own consensus of the symmetric maps): it writes
