@@ -35,6 +35,8 @@ EXTRA_LEARNED = (
     ("Ours, WKS input, faust_wks_point_10k_all refined as two rows above, then each symmetric map re-chosen as the "
      "medoid of its routes through the pair's direct and self maps (pair consensus: chosen on validation)",
      "faust_wks_point10k_all_fg05s5_self10inv_sympair_test380.json"),
+    ("Ours, the shipped default: exactly what Matcher.pretrained().match returns (faust_wks_point_all, the guided "
+     "refinement, the axiomatic candidate chosen per map by the label-free energy)", "default_test380.json"),
     ("Ours, WKS input, the 50 x 50 layer retrained on all of 000-079 (faust_wks_point_10k_k50_all), refined as the "
      "row above", "faust_wks_point10k_k50_all_fg05s5_self10inv_sympair_test380.json"),
 )

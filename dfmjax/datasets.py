@@ -376,11 +376,15 @@ class ShapeDataset:
         return None
 
     def pairs(self, spec: str) -> List[Tuple[str, str]]:
-        """Pairs from a spec: ``"test"``/``"train"``/``"all"`` (all ordered pairs of distinct
-        shapes of that split) or a path to a pairs file."""
-        if spec in ("train", "test", "all", "fit", "val"):
+        """Pairs from a spec: ``"test"``/``"train"``/``"all"``/``"fit"``/``"val"`` (all ordered pairs
+        of distinct shapes of that split), ``"<split>_self"`` (each shape of the split with itself:
+        the self-pairs that the 400-pair convention adds to FAUST_r's 380) or a path to a pairs file."""
+        splits = ("train", "test", "all", "fit", "val")
+        if spec in splits:
             names = self.split(spec)
             return [(a, b) for a, b in itertools.permutations(names, 2)]
+        if spec.endswith("_self") and spec[: -len("_self")] in splits:
+            return [(a, a) for a in self.split(spec[: -len("_self")])]
         pairs = read_pairs(spec)
         for a, b in pairs:
             self.mesh_path(a)

@@ -201,6 +201,39 @@ def target_summary(row: Mapping, met: Mapping, targets: Mapping = TARGETS) -> st
     return f"{sum(1 for c in measured if met[c])}/{len(measured)}: " + ", ".join(parts)
 
 
+#: the ``--checkpoint`` of the record that is exactly what ``Matcher.pretrained().match`` returns
+SHIPPED_DEFAULT = "faust"
+
+
+def checkpoint_name(path: Optional[str]) -> Optional[str]:
+    """A record's checkpoint as the repository names it: a registered name as is, a path from its
+    ``benchmarks/`` or ``dfmjax/`` folder on (records written by absolute path)."""
+    if not path or not os.path.isabs(path):
+        return path
+    parts = path.replace(os.sep, "/").split("/")
+    for top in ("benchmarks", "dfmjax"):
+        if top in parts:
+            return "/".join(parts[parts.index(top):])
+    return path
+
+
+def convention_400(res: Mapping, self_pairs: Mapping) -> Dict[str, float]:
+    """``direct_raw_400`` / ``direct_zoomout_400``: the direct means over the 380 ordered test pairs
+    of ``res`` and the 20 self-pairs of ``self_pairs`` together (the convention of ULRSSM and its
+    successors), both evaluation records of the same model and settings."""
+    selfs = [(p["source"], p["target"]) for p in self_pairs["raw"]["per_pair"]]
+    in_main = [p for p in res["raw"]["per_pair"] if p["source"] == p["target"]]
+    if any(a != b for a, b in selfs) or in_main:
+        raise ValueError("convention_400: the companion record must hold self-pairs only, the main record none")
+    out = {}
+    for col, stage in (("direct_raw_400", "raw"), ("direct_zoomout_400", "zoomout")):
+        if stage in res and stage in self_pairs:
+            vals = [p["direct"] for p in res[stage]["per_pair"]] + [p["direct"] for p in self_pairs[stage]["per_pair"]]
+            out[col] = float(np.mean(vals))
+    out["n_pairs_400"] = len(res["raw"]["per_pair"]) + len(selfs)
+    return out
+
+
 def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Optional[Sequence[Mapping]],
                     baseline_pairs: Sequence, pyfm_pairs: Sequence,
                     subsets: Optional[Mapping[str, Sequence]] = None,
@@ -230,9 +263,12 @@ def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Opti
         rows[LEARNED], records[LEARNED] = row, src
     for name, label, res in extra_learned:
         row, src = learned_row([(label, res)])
-        row.update(source="measured")
+        row.update(source="measured", checkpoint=checkpoint_name(res.get("checkpoint")),
+                   shipped=res.get("checkpoint") == SHIPPED_DEFAULT)
         if "readout" in res:
             row.update(learned_row([(label, res)], columns=READOUT_SOURCE)[0])
+        if res.get("self_pairs"):
+            row.update(convention_400(res, res["self_pairs"]))
         rows[name], records[name] = row, src
     b_rows = baseline_rows(baseline_items or [], baseline_pairs, pyfm_pairs)
     for name, row in b_rows.items():
@@ -356,6 +392,13 @@ def reproduce_markdown(summary: Mapping, table: Mapping, out_name: str = "reprod
         lines += ["", "Issue 14's targets beyond the paper (" + ", ".join(
             f"{COLUMN_LABELS[c]} {BEYOND_TARGETS[c]}" for c in COLUMNS) + "), met or missed by how much:", ""]
         lines += [f"- {n}: {target_summary(r, target_met(r, BEYOND_TARGETS), BEYOND_TARGETS)}" for n, r in beyond]
+    conv = [(n, r) for n, r in rows.items() if r.get("direct_raw_400") is not None]
+    if conv:
+        lines += ["", "The same rows counted as ULRSSM and its successors count (the 380 pairs and the 20 self-pairs "
+                  "`tr_reg_080 -> tr_reg_080`, ..., each row's `<record>.selfpairs.json`): direct raw / refined.", ""]
+        lines += [f"- {n}: {r['n_pairs_400']} pairs, direct raw {_fmt(r['direct_raw_400'])}, refined "
+                  f"{_fmt(r.get('direct_zoomout_400'))}" + (" (the shipped default)" if r.get("shipped") else "")
+                  for n, r in conv]
     readout = [(n, r) for n, r in rows.items() if r.get("direct_readout") is not None]
     if readout:
         lines += ["", "The feature read-out of the same evaluation (no refinement: each raw functional map read out "

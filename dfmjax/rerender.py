@@ -29,8 +29,22 @@ def _load(path: str):
 def _extra_learned(results_dir: str, extra_learned: Sequence[Tuple[str, str]]):
     """``[(row name, record file, its records)]`` of the ledger ``extra_learned`` (``(row name,
     record file)`` pairs) whose record file is in ``results_dir``."""
-    return [(name, f, _load(os.path.join(results_dir, f))) for name, f in extra_learned
-            if os.path.isfile(os.path.join(results_dir, f))]
+    out = []
+    for name, f in extra_learned:
+        if not os.path.isfile(os.path.join(results_dir, f)):
+            continue
+        res = _load(os.path.join(results_dir, f))
+        companion = os.path.join(results_dir, self_pairs_file(f))
+        if os.path.isfile(companion):  # the same model's 20 self-pairs: the 400-pair convention's columns
+            res = dict(res, self_pairs=_load(companion))
+        out.append((name, f, res))
+    return out
+
+
+def self_pairs_file(record_file: str) -> str:
+    """The companion record of an evaluation record: the same settings on FAUST_r's 20 test
+    self-pairs (``tr_reg_080 -> tr_reg_080``, ...), ``<stem>.selfpairs.json``."""
+    return os.path.splitext(record_file)[0] + ".selfpairs.json"
 
 
 def extra_learned_rows(results_dir: str, extra_learned: Sequence[Tuple[str, str]]) -> Dict[str, Dict]:

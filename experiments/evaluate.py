@@ -42,7 +42,8 @@ FLAGS = flags.FLAGS
 cli_refine.define_flags()
 flags.DEFINE_string("checkpoint", None, "Training workdir (latest step) or its checkpoints/<step> folder. Required.")
 flags.DEFINE_string("data_root", None, "Dataset root in the off + corres/*.vts layout. Required.")
-flags.DEFINE_string("pairs", "test", "'test', 'train', 'all' (all ordered pairs of that split) or a pairs file.")
+flags.DEFINE_string("pairs", "test", "'test', 'train', 'all' (all ordered pairs of that split), 'test_self' (each "
+                    "test shape with itself: the 400-pair convention's extra 20 on FAUST_r) or a pairs file.")
 flags.DEFINE_string("out", None, "Output JSON path. Required.")
 flags.DEFINE_string("save_maps", None, "Folder for the point maps (refined; unrefined under raw/).")
 flags.DEFINE_enum("geodesics", "exact", ["exact", "dijkstra"], "exact (MMP) or dijkstra (APPROXIMATE, labelled).")

@@ -39,6 +39,10 @@ def test_layout_and_split(faust):
     assert len(faust.split("test")) == 20
     pairs = faust.pairs("test")
     assert len(pairs) == 380 and all(a != b for a, b in pairs)
+    selfs = faust.pairs("test_self")  # the 400-pair convention's other 20
+    assert selfs == [(a, a) for a in faust.split("test")] and len(set(selfs) | set(pairs)) == 400
+    with pytest.raises(DfmError):
+        faust.pairs("nosplit_self")  # not a split: read as a pairs file, which does not exist
     assert len(faust.landmarks(A)) == 5000 and faust.landmarks(A).min() >= 0
 
 

@@ -15,7 +15,7 @@ LAYERS = {
     "base": ["errors", "cache", "parallel", "cli", "codekey", "progress"],
     "geometry": ["mesh", "spectral", "geodesic", "orientation", "surface", "remesh", "descriptors",
                  "map_energy", "subdivide"],
-    "data": ["datasets", "synthetic", "perturb", "perturb_dataset", "stress_sets", "batching", "metrics", "consensus",
+    "data": ["datasets", "synthetic", "perturb", "deform", "perturb_dataset", "stress_sets", "batching", "metrics", "consensus",
              "splits"],
     "differentiable": ["features", "fmaps", "losses", "point_loss", "unsupervised", "pointmaps", "pruned_nn", "zoomout",
                        "refine"],

@@ -467,3 +467,22 @@ def test_merge_baselines_puts_a_baseline_run_s_records_under_the_committed_table
     # the learned row is untouched by the merge: the same cells as in the committed table
     committed = open(os.path.join(RESULTS, "reproduce_faust.md")).read()
     assert _rows(md, rep.LEARNED)[0] == _rows(committed, rep.LEARNED)[0]
+
+
+def test_convention_400_pools_the_self_pairs_with_the_380_and_refuses_mixed_records():
+    """The 400-pair columns are the mean over both records' direct pairs (not a mean of means), and
+    a companion that is not all self-pairs, or a main record that already holds one, is refused."""
+    def rec(pairs, raw, zo):
+        return {"raw": {"per_pair": [{"source": a, "target": b, "direct": v} for (a, b), v in zip(pairs, raw)]},
+                "zoomout": {"per_pair": [{"source": a, "target": b, "direct": v} for (a, b), v in zip(pairs, zo)]}}
+
+    main = rec([("a", "b"), ("b", "a"), ("a", "c")], [3.0, 3.0, 6.0], [1.5, 1.5, 3.0])
+    selfs = rec([("a", "a")], [0.0], [0.0])
+    got = rep.convention_400(main, selfs)
+    assert got == {"direct_raw_400": pytest.approx(3.0), "direct_zoomout_400": pytest.approx(1.5), "n_pairs_400": 4}
+    with pytest.raises(ValueError, match="self-pairs"):
+        rep.convention_400(main, rec([("a", "b")], [1.0], [1.0]))
+    with pytest.raises(ValueError, match="self-pairs"):
+        rep.convention_400(rec([("a", "a")], [0.0], [0.0]), selfs)
+    assert rep.checkpoint_name("/x/y/benchmarks/runs/r/checkpoints/10") == "benchmarks/runs/r/checkpoints/10"
+    assert rep.checkpoint_name("faust") == "faust"
