@@ -191,6 +191,22 @@ def test_row(records: List[Dict], rule: str, default: bool, command: str):
     return row, cells
 
 
+def on_common_jobs(named: Dict[str, List[Dict]]) -> Dict[str, Dict]:
+    """``{label: summary of the default path}`` of each record list, on the jobs every list holds
+    (a like-for-like validation comparison)."""
+    common = set.intersection(*({(r["source"], r["target"]) for r in recs} for recs in named.values()))
+    return {k: summary([r for r in recs if (r["source"], r["target"]) in common], "default") for k, recs in named.items()}
+
+
+def test_table(records: List[Dict], rows_rules, command: str, res: Dict) -> List[str]:
+    """Markdown lines of a test table, one row per ``(row name, rule)``, each also put in ``res["rows"]``."""
+    rows = []
+    for name, rule in rows_rules:
+        res["rows"][name], cells = test_row(records, rule, False, command)
+        rows.append([name, *cells])
+    return markdown_table(["row (test)", *TEST_HEADS], rows).splitlines() + [""]
+
+
 TEST_HEADS = ["seen direct", "seen symmetric", "seen self", "unseen direct", "unseen symmetric", "unseen self",
               "unseen max direct", "unseen failed maps", "unseen / seen"]
 
@@ -305,9 +321,7 @@ def main():
                "The same run trained on from step 800 to 2,000 (`benchmarks/runs/faust_unseen_poses_2k`). The step is "
                "chosen on validation (the default path's unseen-pose direct error, on the validation jobs both steps' "
                "records hold); the test is read for the chosen step only.", ""]
-        common = {(r["source"], r["target"]) for r in val} & {(r["source"], r["target"]) for r in val2k}
-        same = lambda recs: [r for r in recs if (r["source"], r["target"]) in common]  # noqa: E731
-        both = {800: summary(same(val), "default"), 2000: summary(same(val2k), "default")}
+        both = on_common_jobs({800: val, 2000: val2k})
         chosen_step = min(both, key=lambda st: both[st].get("unseen", {}).get("direct", float("inf")))
         res["validation_step_choice"] = {"by": "default path, unseen direct", "chosen": chosen_step,
                                          "summaries": {str(k): v for k, v in both.items()}}
@@ -316,12 +330,8 @@ def main():
                                fmt(sm.get("unseen", {}).get("max_pair_direct")), "yes" if st == chosen_step else ""]
                               for st, sm in both.items()]).splitlines() + [""]
         if test2k:
-            rows = []
-            for name, rule in (("network (guided refinement), step 2000", "network"),
-                               ("default path, step 2000", "default")):
-                res["rows"][name], cells = test_row(test2k, rule, False, COMMANDS["faust_test_2k"])
-                rows.append([name, *cells])
-            md += markdown_table(["row (test)", *TEST_HEADS], rows).splitlines() + [""]
+            md += test_table(test2k, (("network (guided refinement), step 2000", "network"),
+                                      ("default path, step 2000", "default")), COMMANDS["faust_test_2k"], res)
     val_deform, test_deform = load("faust_val_deform"), load("faust_test_deform")
     if val2k and val_deform:
         md += ["## Training lever: deformation augmentation", "",
@@ -330,9 +340,7 @@ def main():
                "and two local scalings, mean edge strain 0.11; `benchmarks/runs/faust_unseen_poses_deform`), against "
                "the run without it at the same step. Chosen on validation by the default path's unseen-pose direct "
                "error on the jobs both records hold; the test is read for the chosen model only.", ""]
-        common = {(r["source"], r["target"]) for r in val2k} & {(r["source"], r["target"]) for r in val_deform}
-        same = lambda recs: [r for r in recs if (r["source"], r["target"]) in common]  # noqa: E731
-        both = {"no augmentation": summary(same(val2k), "default"), "deformation": summary(same(val_deform), "default")}
+        both = on_common_jobs({"no augmentation": val2k, "deformation": val_deform})
         kept = min(both, key=lambda k: both[k].get("unseen", {}).get("direct", float("inf")))
         res["training_lever_choice"] = {"by": "default path, unseen direct (validation)", "chosen": kept,
                                         "summaries": both}
@@ -342,12 +350,9 @@ def main():
                                fmt(sm.get("unseen", {}).get("max_pair_direct")), "yes" if k == kept else ""]
                               for k, sm in both.items()]).splitlines() + [""]
         if test_deform:
-            rows = []
-            for name, rule in (("network (guided refinement), deformation augmentation", "network"),
-                               ("default path, deformation augmentation", "default")):
-                res["rows"][name], cells = test_row(test_deform, rule, False, COMMANDS["faust_test_deform"])
-                rows.append([name, *cells])
-            md += markdown_table(["row (test)", *TEST_HEADS], rows).splitlines() + [""]
+            md += test_table(test_deform, (("network (guided refinement), deformation augmentation", "network"),
+                                           ("default path, deformation augmentation", "default")),
+                             COMMANDS["faust_test_deform"], res)
     dev = val + test + tosca3
     if dev:
         conf = confidence_figures(dev, cfg)

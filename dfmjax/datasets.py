@@ -38,7 +38,7 @@ from dfmjax.errors import DfmError
 from dfmjax.mesh import Mesh, load_mesh, total_area
 from dfmjax.spectral import Basis, fmap_from_landmarks, laplacian_basis
 
-__all__ = ["ShapeDataset", "GroundTruth", "read_index_file", "read_vts", "read_mask", "vts_text", "mask_text", "read_pairs", "landmark_subset", "shape_class", "MESH_EXTENSIONS"]
+__all__ = ["ShapeDataset", "link_shape", "GroundTruth", "read_index_file", "read_vts", "read_mask", "vts_text", "mask_text", "read_pairs", "landmark_subset", "shape_class", "MESH_EXTENSIONS"]
 
 MESH_EXTENSIONS = (".off", ".ply", ".obj")
 
@@ -394,3 +394,25 @@ class ShapeDataset:
 
 def _natural_key(s: str):
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
+
+
+def link_shape(ds: "ShapeDataset", name: str, shapes_dir: str, mesh: bool = True, labels: bool = True,
+               as_name: Optional[str] = None) -> None:
+    """Link shape ``name`` of ``ds`` into another root's ``shapes_dir`` (symbolic links to the real
+    files, nothing copied; an existing link is replaced): its mesh (``mesh``) and its ``corres/``
+    files (``labels``), the latter renamed to ``as_name`` when given (a deformed copy that keeps
+    the source's vertices keeps its ground truth)."""
+    os.makedirs(os.path.join(shapes_dir, "corres"), exist_ok=True)
+
+    def link(src, dst):
+        if os.path.lexists(dst):
+            os.remove(dst)
+        os.symlink(os.path.realpath(src), dst)
+
+    if mesh:
+        path = ds.mesh_path(name)
+        link(path, os.path.join(shapes_dir, os.path.basename(path)))
+    if labels and os.path.isdir(ds.corres_dir):
+        for f in sorted(os.listdir(ds.corres_dir)):
+            if f.split(".")[0] == name:
+                link(os.path.join(ds.corres_dir, f), os.path.join(shapes_dir, "corres", (as_name or name) + f[len(name):]))

@@ -42,7 +42,7 @@ def main(argv):
 
     from dfmjax import preflight
     from dfmjax.cache import atomic_write_text
-    from dfmjax.datasets import ShapeDataset
+    from dfmjax.datasets import ShapeDataset, link_shape
     from dfmjax.deform import DeformConfig, smooth_deformation
     from dfmjax.mesh import load_mesh, save_off
     from tqdm import tqdm
@@ -58,20 +58,8 @@ def main(argv):
     fit = ds.split(FLAGS.split)
     cfg = DeformConfig(amplitude=FLAGS.amplitude, n_balls=FLAGS.n_balls)
     shapes = os.path.join(FLAGS.out, "shapes")
-    os.makedirs(os.path.join(shapes, "corres"), exist_ok=True)
-
-    def link(src, dst):
-        if os.path.lexists(dst):
-            os.remove(dst)
-        os.symlink(os.path.realpath(src), dst)
-
-    corres = sorted(os.listdir(ds.corres_dir)) if os.path.isdir(ds.corres_dir) else []
     for n in ds.names:
-        path = ds.mesh_path(n)
-        link(path, os.path.join(shapes, os.path.basename(path)))
-        for f in corres:
-            if f.split(".")[0] == n:
-                link(os.path.join(ds.corres_dir, f), os.path.join(shapes, "corres", f))
+        link_shape(ds, n, shapes)
     stats, copies = {}, []
     jobs = [(i, n, j) for i, n in enumerate(fit) for j in range(FLAGS.copies)]
     for i, n, j in tqdm(jobs, desc="deformed copies", file=sys.stderr):
@@ -83,9 +71,7 @@ def main(argv):
             mesh, st = smooth_deformation(ds.mesh(n), (FLAGS.seed, i, j), cfg)
             save_off(path, mesh.replace(name=name))
             stats[name] = st
-        for f in corres:
-            if f.split(".")[0] == n:
-                link(os.path.join(ds.corres_dir, f), os.path.join(shapes, "corres", name + f[len(n):]))
+        link_shape(ds, n, shapes, mesh=False, as_name=name)
         copies.append(name)
     done = {k: v for k, v in stats.items() if v is not None}
     old = os.path.join(FLAGS.out, "deformations.json")

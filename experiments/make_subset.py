@@ -38,7 +38,7 @@ flags.DEFINE_string("out", None, "Output root (created; must be empty or hold an
 def main(argv):
     from dfmjax import preflight
     from dfmjax.cache import atomic_write_text
-    from dfmjax.datasets import ShapeDataset, read_pairs
+    from dfmjax.datasets import ShapeDataset, link_shape, read_pairs
 
     cli.start(argv, None)
     for f in ("data_root", "out"):
@@ -59,20 +59,9 @@ def main(argv):
         raise preflight.problem("unknown shape", FLAGS.data_root, f"no shape named {', '.join(missing)}")
     preflight.check_output_dir(FLAGS.out, "--out")
     shapes = os.path.join(FLAGS.out, "shapes")
-    os.makedirs(os.path.join(shapes, "corres"), exist_ok=True)
-
-    def link(src, dst):
-        if os.path.lexists(dst):
-            os.remove(dst)
-        os.symlink(os.path.abspath(src), dst)
-
     labelled = set(names if FLAGS.train_labels else FLAGS.test)
     for n in names:
-        path = ds.mesh_path(n)
-        link(path, os.path.join(shapes, os.path.basename(path)))
-        for f in os.listdir(ds.corres_dir) if n in labelled else ():
-            if f.split(".")[0] == n:
-                link(os.path.join(ds.corres_dir, f), os.path.join(shapes, "corres", f))
+        link_shape(ds, n, shapes, labels=n in labelled)
     atomic_write_text(os.path.join(FLAGS.out, "train.txt"), "".join(n + "\n" for n in FLAGS.train))
     atomic_write_text(os.path.join(FLAGS.out, "test.txt"), "".join(n + "\n" for n in FLAGS.test))
     val_path = os.path.join(FLAGS.out, "val.txt")
