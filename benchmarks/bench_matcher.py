@@ -76,15 +76,18 @@ def main():
     times = [cold(meshes[i % 2]) for i in range(a.repeats)]
     res["cold_per_shape_s"], res["cold_all"] = statistics.median(times), times
     cache.set_cache_dir(tempfile.mkdtemp(prefix="bench-matcher-"))
-    plain = dict(candidates=None)
     fast = dataclasses.replace(PRESETS["fast"], n_samples=a.fast_samples)
+    network_only = Matcher.pretrained(a.checkpoint, candidates=None)
     variants = (("warm_default_s", default, True),
-                ("warm_network_only_s", Matcher.pretrained(a.checkpoint, **plain), True),
-                ("warm_raw_s", Matcher.pretrained(a.checkpoint, **plain), False),
-                ("warm_paper_s", Matcher.pretrained(a.checkpoint, refinement=PRESETS["paper"], **plain), True),
-                ("warm_fast_s", Matcher.pretrained(a.checkpoint, refinement=fast, **plain), True))
+                ("warm_network_only_s", network_only, True),
+                ("warm_raw_s", network_only, False),
+                ("warm_paper_s", Matcher.pretrained(a.checkpoint, refinement=PRESETS["paper"], candidates=None), True),
+                ("warm_fast_s", Matcher.pretrained(a.checkpoint, refinement=fast, candidates=None), True))
+    prepared = {}  # each matcher prepares what its refinement needs, once
     for key, m, refine in variants:
-        pa, pb = (m.prepare(x) for x in meshes)  # each matcher prepares what its refinement needs
+        if id(m) not in prepared:
+            prepared[id(m)] = tuple(m.prepare(x) for x in meshes)
+        pa, pb = prepared[id(m)]
         t0 = time.time()
         m.match_prepared(pa, pb, refine=refine)
         res[key.replace("_s", "_first_call_s")] = time.time() - t0

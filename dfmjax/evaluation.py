@@ -132,7 +132,7 @@ def evaluate(
     # match, and the job scores the kinds of both
     by_key: Dict[Tuple[str, str], tuple] = {}
     for a, b, kinds in [(pairs[i][0], pairs[i][1], pair_kinds) for i in my_pairs] + [(n, n, self_kinds) for n in my_shapes]:
-        by_key[(a, b)] = by_key.get((a, b), ()) + tuple(k for k in kinds if k not in by_key.get((a, b), ()))
+        by_key[(a, b)] = tuple(dict.fromkeys(by_key.get((a, b), ()) + kinds))  # kinds in order, each once
     jobs = [(a, b, kinds) for (a, b), kinds in by_key.items()]
     store, done = None, {}
     if records_dir:

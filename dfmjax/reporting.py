@@ -201,7 +201,9 @@ def target_summary(row: Mapping, met: Mapping, targets: Mapping = TARGETS) -> st
     return f"{sum(1 for c in measured if met[c])}/{len(measured)}: " + ", ".join(parts)
 
 
-#: the ``--checkpoint`` of the record that is exactly what ``Matcher.pretrained().match`` returns
+#: the ``--checkpoint`` of the record that is exactly what ``Matcher.pretrained().match`` returns:
+#: :data:`dfmjax.pretrained.DEFAULT` (repeated, not imported, so that this module stays free of JAX;
+#: ``tests/test_reporting.py`` keeps the two equal)
 SHIPPED_DEFAULT = "faust"
 
 

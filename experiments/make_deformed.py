@@ -60,26 +60,23 @@ def main(argv):
     shapes = os.path.join(FLAGS.out, "shapes")
     for n in ds.names:
         link_shape(ds, n, shapes)
-    stats, copies = {}, []
+    record = os.path.join(FLAGS.out, "deformations.json")
+    done = {}  # copy name -> its stats: an earlier run's, then this one's
+    if os.path.isfile(record):
+        with open(record) as fh:
+            done = json.load(fh).get("copies", {})
+    copies = []
     jobs = [(i, n, j) for i, n in enumerate(fit) for j in range(FLAGS.copies)]
     for i, n, j in tqdm(jobs, desc="deformed copies", file=sys.stderr):
         name = f"{n}_d{j}"
         path = os.path.join(shapes, name + ".off")
-        if os.path.isfile(path):
-            stats[name] = None  # done by an earlier run: kept as it is
-        else:
-            mesh, st = smooth_deformation(ds.mesh(n), (FLAGS.seed, i, j), cfg)
+        if not os.path.isfile(path):  # a copy an earlier run wrote is kept as it is
+            mesh, done[name] = smooth_deformation(ds.mesh(n), (FLAGS.seed, i, j), cfg)
             save_off(path, mesh.replace(name=name))
-            stats[name] = st
         link_shape(ds, n, shapes, mesh=False, as_name=name)
         copies.append(name)
-    done = {k: v for k, v in stats.items() if v is not None}
-    old = os.path.join(FLAGS.out, "deformations.json")
-    if os.path.isfile(old):
-        with open(old) as fh:
-            done = {**json.load(fh).get("copies", {}), **done}
     strain = [v["edge_strain"] for v in done.values()]
-    atomic_write_text(old, json.dumps({"config": {**vars(cfg), "seed": FLAGS.seed, "copies": FLAGS.copies},
+    atomic_write_text(record, json.dumps({"config": {**vars(cfg), "seed": FLAGS.seed, "copies": FLAGS.copies},
                                        "mean_edge_strain": float(np.mean(strain)) if strain else None,
                                        "copies": done}, indent=1) + "\n")
     atomic_write_text(os.path.join(FLAGS.out, "train.txt"), "".join(x + "\n" for x in ds.split("train") + copies))

@@ -486,3 +486,6 @@ def test_convention_400_pools_the_self_pairs_with_the_380_and_refuses_mixed_reco
         rep.convention_400(rec([("a", "a")], [0.0], [0.0]), selfs)
     assert rep.checkpoint_name("/x/y/benchmarks/runs/r/checkpoints/10") == "benchmarks/runs/r/checkpoints/10"
     assert rep.checkpoint_name("faust") == "faust"
+    from dfmjax import pretrained
+
+    assert rep.SHIPPED_DEFAULT == pretrained.DEFAULT  # the shipped flag names the model Matcher.pretrained() loads
