@@ -44,7 +44,7 @@ def define_flags() -> None:
     flags.DEFINE_bool("involutive_self", None, "Keep the self-symmetry maps involutions while refining them.")
     flags.DEFINE_enum("symmetric", None, ["zoomout", "direct_then_self", "self_then_direct"],
                       "Symmetric maps refined on their own or composed (RefineConfig.symmetric).")
-    flags.DEFINE_list("pair_consensus", None, "Map kinds (direct, symmetric) re-chosen after refinement as the medoid "
+    flags.DEFINE_list("pair_consensus", None, "Map kinds (direct, symmetric, self) re-chosen after refinement as the medoid "
                       "of the pair's routes (RefineConfig.pair_consensus); default the preset's.")
 
 

@@ -17,6 +17,7 @@ from dfmjax.pretrained import resolve_checkpoint  # re-exported: the one resolve
 from dfmjax.batching import basis_size
 from dfmjax.checkpoint import load_params, read_config
 from dfmjax.errors import DfmError
+from dfmjax.refine import CONSENSUS_KINDS
 from dfmjax.zoomout import zoomout_flops
 
 __all__ = [
@@ -69,12 +70,12 @@ def check_float(flag: str, value, lo: Optional[float] = None, hi: Optional[float
 
 def check_pair_consensus(flag: str, kinds, symmetric: str = "zoomout") -> tuple:
     """A ``--pair_consensus`` list of map kinds as :class:`dfmjax.refine.RefineConfig` takes it
-    (a tuple without repeats); anything but ``direct`` / ``symmetric``, or a consensus with
-    composed symmetric maps, is refused."""
+    (a tuple without repeats); anything but the kinds of :data:`dfmjax.refine.CONSENSUS_KINDS`,
+    or a consensus with composed symmetric maps, is refused."""
     kinds = tuple(dict.fromkeys(kinds or ()))
-    if any(k not in ("direct", "symmetric") for k in kinds) or (kinds and symmetric != "zoomout"):
+    if any(k not in CONSENSUS_KINDS for k in kinds) or (kinds and symmetric != "zoomout"):
         raise problem(f"bad value {','.join(kinds)!r}", flag,
-                      "list map kinds among direct, symmetric (with the symmetric maps refined by ZoomOut)")
+                      f"list map kinds among {', '.join(CONSENSUS_KINDS)} (with the symmetric maps refined by ZoomOut)")
     return kinds
 
 

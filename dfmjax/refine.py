@@ -25,7 +25,8 @@ an index into y) under a :class:`RefineConfig`:
 * ``pair_consensus``: after ZoomOut, the maps of the named kinds re-chosen vertex by vertex
   as the medoid of the routes the pair's own maps give (symmetric ``a -> b``: itself,
   ``self_b o direct_ab`` and ``direct_ab o self_a``; direct: itself, ``self_b o symmetric_ab``
-  and ``symmetric_ab o self_a``; :func:`dfmjax.consensus.medoid_map` on the target's vertex
+  and ``symmetric_ab o self_a``; self ``a``: itself, ``direct_ba o symmetric_ab`` and
+  ``symmetric_ba o direct_ab``, the two ways round through the partner; :func:`dfmjax.consensus.medoid_map` on the target's vertex
   positions, which ``shapes`` must then carry as ``xyz``). It reads nothing outside the pair,
   unlike the collection consensus of :mod:`dfmjax.consensus`. On the validation split it
   helps the symmetric maps, whose routes through the better direct maps outvote their own
@@ -56,9 +57,10 @@ from dfmjax.consensus import medoid_rows
 from dfmjax.fmaps import SixMaps
 from dfmjax.zoomout import zoomout, zoomout_bijective
 
-__all__ = ["RefineConfig", "SYMMETRIC_MODES", "P2P_SPEC", "PRESETS", "preset", "needed_maps", "feature_guides", "refine_six"]
+__all__ = ["RefineConfig", "SYMMETRIC_MODES", "CONSENSUS_KINDS", "P2P_SPEC", "PRESETS", "preset", "needed_maps", "feature_guides", "refine_six"]
 
 SYMMETRIC_MODES = ("zoomout", "direct_then_self", "self_then_direct")
+CONSENSUS_KINDS = ("direct", "symmetric", "self")  # what RefineConfig.pair_consensus may name
 
 # point map -> (functional map field, shape of C's source, shape of C's target);
 # p2p_xy (one entry per vertex of x) comes from C_yx (docs/method.md §2)
@@ -89,7 +91,7 @@ class RefineConfig:
       self_feature_weight: the same weight for the self maps only (``None``: ``feature_weight``).
       k_start: start ZoomOut from each map's leading ``k_start x k_start`` block (``None``:
         the whole network map; must not exceed the network's ``k``).
-      pair_consensus: the map kinds (``"direct"``, ``"symmetric"``) re-chosen as the medoid of
+      pair_consensus: the map kinds (``"direct"``, ``"symmetric"``, ``"self"``) re-chosen as the medoid of
         the pair's routes (see the module docstring; with ``symmetric="zoomout"`` only).
     """
 
@@ -117,8 +119,8 @@ class RefineConfig:
             raise ValueError(f"self_feature_weight must be >= 0 and is not for bijective refinement, got {self}")
         if self.k_start is not None and not 1 <= self.k_start <= self.k_end:
             raise ValueError(f"k_start must be in [1, k_end], got {self}")
-        if not set(self.pair_consensus) <= {"direct", "symmetric"} or isinstance(self.pair_consensus, str):
-            raise ValueError(f"pair_consensus names map kinds among ('direct', 'symmetric'), got {self}")
+        if not set(self.pair_consensus) <= set(CONSENSUS_KINDS) or isinstance(self.pair_consensus, str):
+            raise ValueError(f"pair_consensus names map kinds among {CONSENSUS_KINDS}, got {self}")
         if self.pair_consensus and self.symmetric != "zoomout":
             raise ValueError(f"pair_consensus re-chooses ZoomOut's symmetric maps; not with symmetric="
                              f"{self.symmetric!r}")
@@ -198,7 +200,10 @@ def needed_maps(which: Sequence[str], cfg: RefineConfig) -> List[str]:
     """The point maps to refine by ZoomOut for ``which`` (compositions need their parts)."""
     need = []
     for name in which:
-        if name.split("_")[0] in cfg.pair_consensus:
+        if name.startswith("self") and "self" in cfg.pair_consensus:
+            x, y = name[-1], "b" if name[-1] == "a" else "a"
+            need += [name, f"direct_{x}{y}", f"symmetric_{x}{y}", f"direct_{y}{x}", f"symmetric_{y}{x}"]
+        elif name.split("_")[0] in cfg.pair_consensus:
             x, y = name[-2], name[-1]
             need += [f"direct_{x}{y}", f"symmetric_{x}{y}", f"self_{x}", f"self_{y}"]
         elif name.startswith("symmetric") and cfg.symmetric != "zoomout":
@@ -255,14 +260,21 @@ def _run_zoomout(name: str, maps: SixMaps, shapes, cfg: RefineConfig, kw) -> Dic
 def _pair_consensus(out: Dict, which: Sequence[str], shapes, kinds: Sequence[str]) -> Dict:
     """The maps of ``which`` of the given kinds re-chosen as medoids of the pair's routes
     (``RefineConfig.pair_consensus``); ``out`` holds every map they need, ZoomOut's."""
+    if any(shapes[s].get("xyz") is None for s in ("a", "b")):
+        raise ValueError("pair_consensus needs the shapes' vertex positions (shapes[...]['xyz'])")
     new = dict(out)
     for name in which:
-        kind, x, y = name.split("_")[0], name[-2], name[-1]
+        kind = name.split("_")[0]
         if kind not in kinds:
             continue
+        if kind == "self":  # x -> partner y -> back to x, the symmetric map on one leg of the way
+            x, y = name[-1], "b" if name[-1] == "a" else "a"
+            cands = jnp.stack([out[name], out[f"direct_{y}{x}"][out[f"symmetric_{x}{y}"]],
+                               out[f"symmetric_{y}{x}"][out[f"direct_{x}{y}"]]])
+            new[name] = medoid_rows(cands, shapes[x]["xyz"])
+            continue
+        x, y = name[-2], name[-1]
         other = out[f"{'symmetric' if kind == 'direct' else 'direct'}_{x}{y}"]
-        if shapes[y].get("xyz") is None:
-            raise ValueError("pair_consensus needs the shapes' vertex positions (shapes[...]['xyz'])")
         cands = jnp.stack([out[name], out[f"self_{y}"][other], other[out[f"self_{x}"]]])
         new[name] = medoid_rows(cands, shapes[y]["xyz"])
     return new

@@ -34,6 +34,8 @@ differences are paired. The variants are :class:`dfmjax.refine.RefineConfig` s:
   features05_step5_self10inv_sympair / _pair  the same, the symmetric maps / the direct and
                         symmetric maps then re-chosen as medoids of the pair's own routes
                         (RefineConfig.pair_consensus)
+  features05_step5_self10inv_sympair_selfpair  ..._sympair with the self maps re-chosen too,
+                        as medoids of themselves and their two round trips through the partner
   readout<w>            no ZoomOut iteration: the raw maps' single nearest-neighbour read-out at
                         the network's k = 30, with the per-vertex features at weight w (0.25, 0.5,
                         1.0) beside the spectral embedding (RefineConfig(k_end=30, feature_weight=w))
@@ -110,6 +112,10 @@ def variants():
         # the symmetric maps (and the direct maps) re-chosen as medoids of the pair's own routes
         "features05_step5_self10inv_sympair": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
                                                            involutive_self=True, pair_consensus=("symmetric",)),
+        # ... and the self maps too, through the partner (symmetric_ab then direct_ba, and the other way)
+        "features05_step5_self10inv_sympair_selfpair": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
+                                                                    involutive_self=True,
+                                                                    pair_consensus=("symmetric", "self")),
         "features05_step5_self10inv_pair": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
                                                         involutive_self=True,
                                                         pair_consensus=("direct", "symmetric")),

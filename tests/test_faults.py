@@ -350,7 +350,7 @@ CASES = {
     "k_refine_not_above_k": (lambda w: _match(w, w.a, w.b, "--k_refine", "10"), ["--k_refine", "must exceed 12"]),
     "refine_step_0": (lambda w: _eval(w, "--refine_step", "0"), ["--refine_step", "0"]),
     "eval_feature_weight_nan": (lambda w: _eval(w, "--feature_weight", "nan"), ["--feature_weight", "not a number"]),
-    "eval_pair_consensus_unknown": (lambda w: _eval(w, "--pair_consensus", "self"), ["--pair_consensus", "'self'"]),
+    "eval_pair_consensus_unknown": (lambda w: _eval(w, "--pair_consensus", "mirror"), ["--pair_consensus", "'mirror'"]),
     "match_feature_weight_negative": (lambda w: _match(w, w.a, w.b, "--feature_weight", "-0.5"),
                                       ["--feature_weight", "-0.5", ">= 0"]),
     "refine_step_0": (lambda w: _match(w, w.a, w.b, "--refine_step", "0"), ["--refine_step", "0"]),

@@ -108,6 +108,31 @@ def test_symmetric_maps_composed_from_the_refined_direct_and_self_maps(blob):
     assert acc["direct_then_self"]["symmetric_ab"] > 0.9 and acc["self_then_direct"]["symmetric_ab"] > 0.9
 
 
+def test_self_pair_consensus_repairs_a_self_map_through_the_partner(blob):
+    """RefineConfig(pair_consensus=("self",)): a self map refined from garbage is re-chosen as the
+    medoid of itself and the two round trips through the partner (direct_ba o symmetric_ab and
+    symmetric_ba o direct_ab), which agree when the pair's maps are good; the other maps stay."""
+    gt, rng = blob["gt"], blob["rng"]
+    ev_a, ev_b, m_a, m_b = blob["ev_a"], blob["ev_b"], blob["m_a"], blob["m_b"]
+    mir, perm = gt["self_a"], blob["perm"]
+    direct_ba, symmetric_ba = perm, mir[perm]  # vertex y of b is vertex perm[y] of a
+    maps = SixMaps(_noisy(_fmap(direct_ba, ev_b, ev_a, m_b), rng), _noisy(_fmap(gt["direct_ab"], ev_a, ev_b, m_a), rng),
+                   _noisy(_fmap(symmetric_ba, ev_b, ev_a, m_b), rng),
+                   _noisy(_fmap(gt["symmetric_ab"], ev_a, ev_b, m_a), rng),
+                   rng.standard_normal((K0, K0)).astype(np.float32),
+                   _noisy(_fmap(gt["self_b"], ev_b, ev_b, m_b), rng))
+    which = ["self_a", "self_b", "direct_ab", "symmetric_ab"]
+    sh = _shapes(blob)
+    sh["a"]["xyz"], sh["b"]["xyz"] = blob["v"], blob["v"][perm]
+    plain = refine_six(maps, sh, which, RefineConfig(k_end=K_END))
+    cons = refine_six(maps, sh, which, RefineConfig(k_end=K_END, pair_consensus=("self",)))
+    assert float(np.mean(np.asarray(plain["self_a"]) == mir)) < 0.5
+    assert float(np.mean(np.asarray(cons["self_a"]) == mir)) > 0.9
+    assert float(np.mean(np.asarray(cons["self_b"]) == gt["self_b"])) > 0.9  # a good one stays good
+    for w in ("direct_ab", "symmetric_ab"):
+        np.testing.assert_array_equal(np.asarray(cons[w]), np.asarray(plain[w]))
+
+
 def test_pair_consensus_repairs_the_symmetric_map_from_the_pairs_own_routes(blob):
     """RefineConfig(pair_consensus=("symmetric",)): a symmetric map refined from garbage is
     re-chosen as the medoid of itself and its two routes through the (good) direct and self
@@ -133,7 +158,7 @@ def test_pair_consensus_repairs_the_symmetric_map_from_the_pairs_own_routes(blob
         np.testing.assert_array_equal(np.asarray(cons[w]), np.asarray(plain[w]))
     assert RefineConfig(pair_consensus=("symmetric",)).record()["pair_consensus"] == ["symmetric"]
     assert "pair_consensus" not in RefineConfig().record()  # old records keep their keys
-    for bad in (dict(pair_consensus="symmetric"), dict(pair_consensus=("self",)),
+    for bad in (dict(pair_consensus="symmetric"), dict(pair_consensus=("mirror",)),
                 dict(pair_consensus=("symmetric",), symmetric="direct_then_self")):
         with pytest.raises(ValueError):
             RefineConfig(**bad)
