@@ -227,6 +227,12 @@ def convention_400(res: Mapping, self_pairs: Mapping) -> Dict[str, float]:
     in_main = [p for p in res["raw"]["per_pair"] if p["source"] == p["target"]]
     if any(a != b for a, b in selfs) or in_main:
         raise ValueError("convention_400: the companion record must hold self-pairs only, the main record none")
+    for key in ("checkpoint", "checkpoint_step", "refinement", "candidates"):
+        x, y = res.get(key), self_pairs.get(key)
+        if key == "checkpoint" and x and y:  # absolute or relative to the repository
+            x, y = checkpoint_name(x), checkpoint_name(y)
+        if x is not None and y is not None and x != y:
+            raise ValueError(f"convention_400: the companion record's {key} ({y!r}) is not the main record's ({x!r})")
     out = {}
     for col, stage in (("direct_raw_400", "raw"), ("direct_zoomout_400", "zoomout")):
         if stage in res and stage in self_pairs:

@@ -484,6 +484,12 @@ def test_convention_400_pools_the_self_pairs_with_the_380_and_refuses_mixed_reco
         rep.convention_400(main, rec([("a", "b")], [1.0], [1.0]))
     with pytest.raises(ValueError, match="self-pairs"):
         rep.convention_400(rec([("a", "a")], [0.0], [0.0]), selfs)
+    # the companion must be the same model and settings (where both records name them)
+    ck = dict(main, checkpoint="/abs/benchmarks/runs/r/checkpoints/10", refinement={"k_end": 100})
+    assert rep.convention_400(ck, dict(selfs, checkpoint="benchmarks/runs/r/checkpoints/10"))["n_pairs_400"] == 4
+    for other in ({"checkpoint": "benchmarks/runs/q/checkpoints/10"}, {"refinement": {"k_end": 30}}):
+        with pytest.raises(ValueError, match="not the main record"):
+            rep.convention_400(ck, dict(selfs, **other))
     assert rep.checkpoint_name("/x/y/benchmarks/runs/r/checkpoints/10") == "benchmarks/runs/r/checkpoints/10"
     assert rep.checkpoint_name("faust") == "faust"
     from dfmjax import pretrained
