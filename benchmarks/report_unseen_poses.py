@@ -58,6 +58,14 @@ COMMANDS = {
                          "benchmarks/runs/faust_unseen_poses_deform/checkpoints/2000 --data_root runs/faust_unseen_poses "
                          "--part test --n_landmarks 1000 --max_unseen 0 --max_per_group 8 --max_self 10 "
                          "--out benchmarks/results/unseen_poses/faust_test_deform.jsonl",
+    "faust_val_rf": "python experiments/unseen_poses.py --checkpoint "
+                    "benchmarks/runs/faust_unseen_poses_rf/checkpoints/2000 --data_root runs/faust_unseen_poses "
+                    "--part val --n_landmarks 500 --max_per_group 8 "
+                    "--out benchmarks/results/unseen_poses/faust_val_rf.jsonl",
+    "faust_test_rf": "python experiments/unseen_poses.py --checkpoint "
+                     "benchmarks/runs/faust_unseen_poses_rf/checkpoints/2000 --data_root runs/faust_unseen_poses "
+                     "--part test --n_landmarks 1000 --max_unseen 0 --max_per_group 8 --max_self 10 "
+                     "--out benchmarks/results/unseen_poses/faust_test_rf.jsonl",
     "tosca_three_species": "python experiments/unseen_poses.py --checkpoint benchmarks/runs/tosca_unseen_species "
                            "--data_root runs/tosca_unseen_species --part test --n_landmarks 1000 "
                            "--out benchmarks/results/unseen_poses/tosca_three_species.jsonl",
@@ -332,15 +340,20 @@ def main():
         if test2k:
             md += test_table(test2k, (("network (guided refinement), step 2000", "network"),
                                       ("default path, step 2000", "default")), COMMANDS["faust_test_2k"], res)
-    val_deform, test_deform = load("faust_val_deform"), load("faust_test_deform")
-    if val2k and val_deform:
-        md += ["## Training lever: deformation augmentation", "",
-               "The same recipe and 2,000 steps on a training set that adds 4 randomly deformed copies of each fitting "
-               "shape (`faust_unseen_poses_deform.py`, `dfmjax.deform`: a low-frequency eigenfunction displacement "
-               "and two local scalings, mean edge strain 0.11; `benchmarks/runs/faust_unseen_poses_deform`), against "
-               "the run without it at the same step. Chosen on validation by the default path's unseen-pose direct "
-               "error on the jobs both records hold; the test is read for the chosen model only.", ""]
-        both = on_common_jobs({"no augmentation": val2k, "deformation": val_deform})
+    trained = [(label, load(f"faust_val_{stem}"), load(f"faust_test_{stem}"), stem)
+               for label, stem in (("deformation augmentation", "deform"), ("larger receptive field", "rf"))]
+    trained = [t for t in trained if t[1]]
+    if val2k and trained:
+        md += ["## Training levers", "",
+               "The same recipe and 2,000 steps with one change each, against the run without it at the same step: "
+               "*deformation augmentation* adds 4 randomly deformed copies of each fitting shape "
+               "(`faust_unseen_poses_deform.py`, `dfmjax.deform`: a low-frequency eigenfunction displacement and two "
+               "local scalings, mean edge strain 0.11; `benchmarks/runs/faust_unseen_poses_deform`); a *larger "
+               "receptive field* starts DiffusionNet's diffusion times over (1e-4, 1.0) instead of (1e-4, 0.1) at unit "
+               "area (`faust_unseen_poses_rf.py`, `benchmarks/runs/faust_unseen_poses_rf`). Chosen on validation by "
+               "the default path's unseen-pose direct error on the jobs every record holds; the test is read for a "
+               "lever only if it is chosen.", ""]
+        both = on_common_jobs({"no lever": val2k, **{label: v for label, v, _, _ in trained}})
         kept = min(both, key=lambda k: both[k].get("unseen", {}).get("direct", float("inf")))
         res["training_lever_choice"] = {"by": "default path, unseen direct (validation)", "chosen": kept,
                                         "summaries": both}
@@ -349,10 +362,11 @@ def main():
                              [[k, *(fmt(sm.get(g, {}).get(n)) for g in ("seen", "unseen") for n in NAME),
                                fmt(sm.get("unseen", {}).get("max_pair_direct")), "yes" if k == kept else ""]
                               for k, sm in both.items()]).splitlines() + [""]
-        if test_deform:
-            md += test_table(test_deform, (("network (guided refinement), deformation augmentation", "network"),
-                                           ("default path, deformation augmentation", "default")),
-                             COMMANDS["faust_test_deform"], res)
+        for label, _, test_recs, stem in trained:
+            if test_recs:
+                md += test_table(test_recs, ((f"network (guided refinement), {label}", "network"),
+                                             (f"default path, {label}", "default")),
+                                 COMMANDS[f"faust_test_{stem}"], res)
     dev = val + test + tosca3
     if dev:
         conf = confidence_figures(dev, cfg)
