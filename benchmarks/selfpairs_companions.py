@@ -4,7 +4,8 @@ FAUST_r's 20 test self-pairs (``tr_reg_080 -> tr_reg_080``, ...), ``<record>.sel
 The 400-pair convention (ULRSSM and its successors) averages the direct maps over the 380 ordered
 test pairs and the 20 self-pairs; :func:`dfmjax.reporting.convention_400` adds those columns to a
 row whose companion is committed. This script derives each companion's command from the row's
-own record (its ``command``), with ``--pairs test_self`` and the companion's ``--out``, and runs
+own record (its ``command``; the committed checkpoint's row: its refined record, the first of
+:data:`dfmjax.reporting.LEARNED_RECORD_FILES`), with ``--pairs test_self`` and the companion's ``--out``, and runs
 the ones that are missing, one after the other:
 
   python benchmarks/selfpairs_companions.py             # run every missing companion
@@ -33,6 +34,7 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 sys.path.insert(0, ROOT)
 
+from dfmjax.reporting import LEARNED_RECORD_FILES  # noqa: E402
 from dfmjax.rerender import self_pairs_file  # noqa: E402
 from reproduce_rows import EXTRA_LEARNED  # noqa: E402
 
@@ -80,7 +82,7 @@ def companion_command(record_command: str, companion_path: str) -> list:
 def main(argv):
     del argv
     todo = []
-    for _, record in EXTRA_LEARNED:
+    for record in [f for f in LEARNED_RECORD_FILES[:1]] + [f for _, f in EXTRA_LEARNED]:
         path = os.path.join(RESULTS, record)
         companion = os.path.join(RESULTS, self_pairs_file(record))
         if not os.path.isfile(path) or os.path.isfile(companion):

@@ -268,6 +268,9 @@ def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Opti
     if learned:
         row, src = learned_row(learned)
         row.update(source="measured")
+        for _, res in learned:  # the 400-pair columns of the first record that has a companion
+            if res.get("self_pairs") and "direct_zoomout_400" not in row:
+                row.update(convention_400(res, res["self_pairs"]))
         rows[LEARNED], records[LEARNED] = row, src
     for name, label, res in extra_learned:
         row, src = learned_row([(label, res)])

@@ -33,12 +33,16 @@ def _extra_learned(results_dir: str, extra_learned: Sequence[Tuple[str, str]]):
     for name, f in extra_learned:
         if not os.path.isfile(os.path.join(results_dir, f)):
             continue
-        res = _load(os.path.join(results_dir, f))
-        companion = os.path.join(results_dir, self_pairs_file(f))
-        if os.path.isfile(companion):  # the same model's 20 self-pairs: the 400-pair convention's columns
-            res = dict(res, self_pairs=_load(companion))
-        out.append((name, f, res))
+        out.append((name, f, _with_companion(results_dir, f)))
     return out
+
+
+def _with_companion(results_dir: str, record_file: str) -> Dict:
+    """An evaluation record, with its companion (the same model's 20 self-pairs: the 400-pair
+    convention's columns) as ``self_pairs`` where that file is there."""
+    res = _load(os.path.join(results_dir, record_file))
+    companion = os.path.join(results_dir, self_pairs_file(record_file))
+    return dict(res, self_pairs=_load(companion)) if os.path.isfile(companion) else res
 
 
 def self_pairs_file(record_file: str) -> str:
@@ -77,7 +81,7 @@ def render_committed(results_dir: str, extra_learned: Sequence[Tuple[str, str]] 
         rec = summary.get("records") or {}
         files = rec.get("learned_files") or [f for f in LEARNED_RECORD_FILES
                                             if os.path.isfile(os.path.join(results_dir, f))]
-        learned = [(f, _load(os.path.join(results_dir, f))) for f in files]
+        learned = [(f, _with_companion(results_dir, f)) for f in files]
         pairs = summary.get("pairs", {})
         b_pairs = pairs.get("baseline_subset")
         if not isinstance(b_pairs, list):  # "all evaluated pairs": the learned model's
