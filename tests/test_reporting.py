@@ -495,3 +495,24 @@ def test_convention_400_pools_the_self_pairs_with_the_380_and_refuses_mixed_reco
     from dfmjax import pretrained
 
     assert rep.SHIPPED_DEFAULT == pretrained.DEFAULT  # the shipped flag names the model Matcher.pretrained() loads
+
+
+def test_committed_rows_with_a_self_pair_companion_carry_both_conventions():
+    """Every learned row of the committed reproduce_faust.json whose record has a committed
+    self-pair companion holds the 400-pair columns, equal to what its two records give."""
+    summary = json.load(open(os.path.join(RESULTS, "reproduce_faust.json")))
+    sys.path.insert(0, os.path.join(REPO, "benchmarks"))
+    from reproduce_rows import EXTRA_LEARNED
+
+    files = [(rep.LEARNED, f) for f in summary["records"]["learned_files"][:1]] + list(EXTRA_LEARNED)
+    checked = 0
+    for name, f in files:
+        companion = os.path.join(RESULTS, rerender.self_pairs_file(f))
+        if not os.path.isfile(companion) or name not in summary["rows"]:
+            continue
+        want = rep.convention_400(json.load(open(os.path.join(RESULTS, f))), json.load(open(companion)))
+        row = summary["rows"][name]
+        for col in ("direct_raw_400", "direct_zoomout_400"):
+            assert row.get(col) == pytest.approx(want[col], abs=1e-9), (name, col)
+        checked += 1
+    assert checked >= 2  # the shipped default's row and the committed checkpoint's at least
