@@ -198,15 +198,15 @@ def from_committed(out_dir):
     if os.path.isfile(summary_path):  # the further learned rows, machine-readable beside the run's own
         import json
 
-        from dfmjax.rerender import LEARNED, extra_learned_rows, learned_row_400
+        from dfmjax.reporting import LEARNED
+        from dfmjax.rerender import extra_learned_rows, learned_row_400
 
         with open(summary_path) as f:
             summary = json.load(f)
         rows = dict(summary.get("rows") or {}, **extra_learned_rows(out_dir, EXTRA_LEARNED))
         if LEARNED in rows:  # the committed checkpoint's row: its 400-pair columns from its records' companion
             files = (summary.get("records") or {}).get("learned_files")
-            rows[LEARNED] = dict(rows[LEARNED], **(learned_row_400(out_dir, files) if files else
-                                                   learned_row_400(out_dir)))
+            rows[LEARNED] = dict(rows[LEARNED], **learned_row_400(out_dir, files))
         if rows != summary.get("rows"):
             summary["rows"] = rows
             atomic_write_text(summary_path, json.dumps(summary, indent=1))

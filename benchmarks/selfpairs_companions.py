@@ -60,15 +60,20 @@ def _set(tokens, flag, value):
     return out if done else out + [flag, value]
 
 
+def _renamed(token: str) -> str:
+    """A command-line token with an old flag name replaced by today's (``--flag`` or ``--flag=value``)."""
+    flag, eq, value = token.partition("=")
+    return RENAMED.get(flag, flag) + eq + value
+
+
 def companion_command(record_command: str, companion_path: str) -> list:
     """The evaluation command of a record's self-pair companion (argv, from the repository root)."""
-    tokens = [RENAMED.get(t.split("=")[0], t.split("=")[0]) + ("=" + t.split("=", 1)[1] if "=" in t else "")
-              for t in shlex.split(record_command)]
+    tokens = [_renamed(t) for t in shlex.split(record_command)]
     if tokens and tokens[0] == "python":
         tokens = tokens[1:]
     if not tokens or not tokens[0].endswith("evaluate.py"):
         raise ValueError(f"not an experiments/evaluate.py command: {record_command!r}")
-    names = {t.split("=")[0] for t in tokens}
+    names = {t.partition("=")[0] for t in tokens}
     if "--refinement" not in names:
         tokens += ["--refinement", "paper"]
         if "--candidates" not in names:
@@ -82,7 +87,7 @@ def companion_command(record_command: str, companion_path: str) -> list:
 def main(argv):
     del argv
     todo = []
-    for record in [f for f in LEARNED_RECORD_FILES[:1]] + [f for _, f in EXTRA_LEARNED]:
+    for record in list(LEARNED_RECORD_FILES[:1]) + [f for _, f in EXTRA_LEARNED]:
         path = os.path.join(RESULTS, record)
         companion = os.path.join(RESULTS, self_pairs_file(record))
         if not os.path.isfile(path) or os.path.isfile(companion):

@@ -26,8 +26,9 @@ an index into y) under a :class:`RefineConfig`:
   as the medoid of the routes the pair's own maps give (symmetric ``a -> b``: itself,
   ``self_b o direct_ab`` and ``direct_ab o self_a``; direct: itself, ``self_b o symmetric_ab``
   and ``symmetric_ab o self_a``; self ``a``: itself, ``direct_ba o symmetric_ab`` and
-  ``symmetric_ba o direct_ab``, the two ways round through the partner; :func:`dfmjax.consensus.medoid_map` on the target's vertex
-  positions, which ``shapes`` must then carry as ``xyz``). It reads nothing outside the pair,
+  ``symmetric_ba o direct_ab``, the two ways round through the partner;
+  :func:`dfmjax.consensus.medoid_map` on the target's vertex positions, which ``shapes`` must
+  then carry as ``xyz``). It reads nothing outside the pair,
   unlike the collection consensus of :mod:`dfmjax.consensus`. On the validation split it
   helps the symmetric maps, whose routes through the better direct maps outvote their own
   errors, and harms the direct maps, outvoted by two routes through the worse symmetric ones
@@ -57,10 +58,12 @@ from dfmjax.consensus import medoid_rows
 from dfmjax.fmaps import SixMaps
 from dfmjax.zoomout import zoomout, zoomout_bijective
 
-__all__ = ["RefineConfig", "SYMMETRIC_MODES", "CONSENSUS_KINDS", "P2P_SPEC", "PRESETS", "preset", "needed_maps", "feature_guides", "refine_six"]
+__all__ = ["RefineConfig", "SYMMETRIC_MODES", "CONSENSUS_KINDS", "P2P_SPEC", "PRESETS", "preset", "needed_maps",
+           "feature_guides", "refine_six"]
 
 SYMMETRIC_MODES = ("zoomout", "direct_then_self", "self_then_direct")
 CONSENSUS_KINDS = ("direct", "symmetric", "self")  # what RefineConfig.pair_consensus may name
+PARTNER = {"a": "b", "b": "a"}  # the other shape of the pair
 
 # point map -> (functional map field, shape of C's source, shape of C's target);
 # p2p_xy (one entry per vertex of x) comes from C_yx (docs/method.md §2)
@@ -91,7 +94,7 @@ class RefineConfig:
       self_feature_weight: the same weight for the self maps only (``None``: ``feature_weight``).
       k_start: start ZoomOut from each map's leading ``k_start x k_start`` block (``None``:
         the whole network map; must not exceed the network's ``k``).
-      pair_consensus: the map kinds (``"direct"``, ``"symmetric"``, ``"self"``) re-chosen as the medoid of
+      pair_consensus: the map kinds (:data:`CONSENSUS_KINDS`) re-chosen as the medoid of
         the pair's routes (see the module docstring; with ``symmetric="zoomout"`` only).
     """
 
@@ -201,7 +204,7 @@ def needed_maps(which: Sequence[str], cfg: RefineConfig) -> List[str]:
     need = []
     for name in which:
         if name.startswith("self") and "self" in cfg.pair_consensus:
-            x, y = name[-1], "b" if name[-1] == "a" else "a"
+            x, y = name[-1], PARTNER[name[-1]]
             need += [name, f"direct_{x}{y}", f"symmetric_{x}{y}", f"direct_{y}{x}", f"symmetric_{y}{x}"]
         elif name.split("_")[0] in cfg.pair_consensus:
             x, y = name[-2], name[-1]
@@ -268,7 +271,7 @@ def _pair_consensus(out: Dict, which: Sequence[str], shapes, kinds: Sequence[str
         if kind not in kinds:
             continue
         if kind == "self":  # x -> partner y -> back to x, the symmetric map on one leg of the way
-            x, y = name[-1], "b" if name[-1] == "a" else "a"
+            x, y = name[-1], PARTNER[name[-1]]
             cands = jnp.stack([out[name], out[f"direct_{y}{x}"][out[f"symmetric_{x}{y}"]],
                                out[f"symmetric_{y}{x}"][out[f"direct_{x}{y}"]]])
             new[name] = medoid_rows(cands, shapes[x]["xyz"])

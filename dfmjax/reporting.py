@@ -242,6 +242,16 @@ def convention_400(res: Mapping, self_pairs: Mapping) -> Dict[str, float]:
     return out
 
 
+def learned_400(learned: Sequence[Tuple[str, Mapping]]) -> Dict[str, float]:
+    """The 400-pair columns (:func:`convention_400`) of a row made of several evaluation records
+    (``(label, result)`` in order of preference): from the first that carries its companion as
+    ``self_pairs``; empty if none does."""
+    for _, res in learned:
+        if res.get("self_pairs"):
+            return convention_400(res, res["self_pairs"])
+    return {}
+
+
 def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Optional[Sequence[Mapping]],
                     baseline_pairs: Sequence, pyfm_pairs: Sequence,
                     subsets: Optional[Mapping[str, Sequence]] = None,
@@ -268,9 +278,7 @@ def reproduce_table(learned: Sequence[Tuple[str, Mapping]], baseline_items: Opti
     if learned:
         row, src = learned_row(learned)
         row.update(source="measured")
-        for _, res in learned:  # the 400-pair columns of the first record that has a companion
-            if res.get("self_pairs") and "direct_zoomout_400" not in row:
-                row.update(convention_400(res, res["self_pairs"]))
+        row.update(learned_400(learned))
         rows[LEARNED], records[LEARNED] = row, src
     for name, label, res in extra_learned:
         row, src = learned_row([(label, res)])

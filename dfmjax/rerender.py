@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Dict, Mapping, Sequence, Tuple
+from typing import Dict, Mapping, Optional, Sequence, Tuple
 
-from dfmjax.reporting import LEARNED, LEARNED_RECORD_FILES, convention_400, reproduce_markdown, reproduce_table
+from dfmjax.reporting import LEARNED_RECORD_FILES, learned_400, reproduce_markdown, reproduce_table
 from dfmjax.reporting_demo import demo_markdown
 from dfmjax.robustness import robustness_aggregate, robustness_markdown
 
@@ -51,15 +51,12 @@ def self_pairs_file(record_file: str) -> str:
     return os.path.splitext(record_file)[0] + ".selfpairs.json"
 
 
-def learned_row_400(results_dir: str, files: Sequence[str] = LEARNED_RECORD_FILES) -> Dict[str, float]:
-    """The committed checkpoint's row's 400-pair columns (:func:`dfmjax.reporting.convention_400`)
-    from the first of its records ``files`` that has a companion in ``results_dir`` (empty if none)."""
-    for f in files:
-        if os.path.isfile(os.path.join(results_dir, f)):
-            res = _with_companion(results_dir, f)
-            if res.get("self_pairs"):
-                return convention_400(res, res["self_pairs"])
-    return {}
+def learned_row_400(results_dir: str, files: Optional[Sequence[str]] = None) -> Dict[str, float]:
+    """The committed checkpoint's row's 400-pair columns (:func:`dfmjax.reporting.learned_400`)
+    from its records ``files`` in ``results_dir`` (default :data:`LEARNED_RECORD_FILES`) and their
+    companions; empty if none has one."""
+    files = [f for f in (files or LEARNED_RECORD_FILES) if os.path.isfile(os.path.join(results_dir, f))]
+    return learned_400([(f, _with_companion(results_dir, f)) for f in files])
 
 
 def extra_learned_rows(results_dir: str, extra_learned: Sequence[Tuple[str, str]]) -> Dict[str, Dict]:
