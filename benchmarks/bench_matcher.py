@@ -16,10 +16,15 @@ compilations (reported apart as ``*_first_call_s``):
 * ``warm_raw_s``: the six raw point maps (no refinement);
 * ``warm_paper_s``: the paper's ZoomOut 30 -> 100 on every vertex, step 1 (``--refinement paper``);
 * ``warm_fast_s``: ``Matcher.FAST`` (ZoomOut on ``--fast_samples`` farthest-point samples, step 5);
+* ``warm_default_sampled_s``: the default path with its refinement iterated on ``--guided_samples``
+  farthest-point samples per shape (``RefineConfig.n_samples``; validation:
+  ``refine_point10k_sub2000.md``), candidates included;
 * the peer, ``pyfm_axiomatic_s``: pyFM 1.3's axiomatic pipeline on the same pair (its WKS
-  descriptors, ``fit`` with the orientation term, ``zoomout_refine`` 30 -> 100) for the direct and
-  the symmetric map and the source's self-symmetry, the maps its pipeline can give, with its
-  pre-processing of both meshes in ``pyfm_process_s`` (pyFM is the test extra's ``pyfmaps``).
+  descriptors, ``fit`` with the orientation term, ``zoomout_refine`` 30 -> 100) for the same six
+  maps the matcher returns: the direct and the symmetric map both ways and both shapes'
+  self-symmetries (its pipeline run from a and from b), with its pre-processing of both meshes in
+  ``pyfm_process_s`` (pyFM is the test extra's ``pyfmaps``). The ratio divides like by like:
+  six refined maps on each side.
 
 Writes ``benchmarks/results/matcher.json``; the load average is recorded beside the times.
 """
@@ -46,6 +51,7 @@ def main():
     ap.add_argument("--pair", default="tr_reg_080,tr_reg_081")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--fast_samples", type=int, default=2000)
+    ap.add_argument("--guided_samples", type=int, default=2000)
     ap.add_argument("--no_peer", action="store_true", help="skip pyFM")
     ap.add_argument("--out", default=os.path.join(REPO, "benchmarks", "results", "matcher.json"))
     a = ap.parse_args()
@@ -82,7 +88,9 @@ def main():
                 ("warm_network_only_s", network_only, True),
                 ("warm_raw_s", network_only, False),
                 ("warm_paper_s", Matcher.pretrained(a.checkpoint, refinement=PRESETS["paper"], candidates=None), True),
-                ("warm_fast_s", Matcher.pretrained(a.checkpoint, refinement=fast, candidates=None), True))
+                ("warm_fast_s", Matcher.pretrained(a.checkpoint, refinement=fast, candidates=None), True),
+                ("warm_default_sampled_s", Matcher.pretrained(a.checkpoint, refinement=dataclasses.replace(
+                    default.refinement, n_samples=a.guided_samples)), True))
     prepared = {}  # each matcher prepares what its refinement needs, once
     for key, m, refine in variants:
         if id(m) not in prepared:
@@ -107,7 +115,9 @@ def main():
         pm = {p: _pyfm_mesh(p, 200) for p in paths}
         res["pyfm_process_s"] = time.time() - t0
         t0 = time.time()
-        pyfm_maps(paths[0], paths[1], kinds=("direct", "symmetric", "self_symmetry"), meshes=pm)
+        for src, tgt in (paths, paths[::-1]):  # six maps: a -> b, b -> a, self_a, self_b
+            pyfm_maps(src, tgt, kinds=("direct", "symmetric", "self_symmetry"), meshes=pm)
+        res["pyfm_maps"] = 6
         res["pyfm_axiomatic_s"] = time.time() - t0
         res["ratio_pyfm_over_default"] = res["pyfm_axiomatic_s"] / res["warm_default_s"]
     res["targets"] = {"warm_default_s": 60.0, "cold_per_shape_s": 15.0}

@@ -87,7 +87,9 @@ def define_flags() -> None:
     flags.DEFINE_integer("seed", None, "Seed of the pair order, initialisation and augmentation.")
     flags.DEFINE_enum("backbone", None, ["kpconv", "diffusionnet"],
                       "Feature extractor (overrides the config's, with its defaults).")
-    flags.DEFINE_integer("ckpt_every", 200, "Checkpoint every N steps (atomic; the last 2 are kept).")
+    flags.DEFINE_integer("ckpt_every", 200, "Checkpoint every N steps (atomic; the last --keep_checkpoints are kept).")
+    flags.DEFINE_integer("keep_checkpoints", 2, "How many of the latest checkpoint steps stay on disk: set it to "
+                         "--steps / --ckpt_every to choose a step by validation afterwards, then delete the others.")
     flags.DEFINE_integer("log_every", 20, "Log step, loss, steps/s and ETA every N steps.")
     flags.DEFINE_integer("val_every", 500, "Validate every N steps (0: never) on the config's validation pairs: "
                          "ground-truth errors, or the label-free loss on shapes without ground truth.")
@@ -203,7 +205,7 @@ def remove_unfinished_run(workdir: str, created: bool) -> None:
 
 
 def _check_flags() -> None:
-    for name in ("steps", "batch_pairs", "ckpt_every", "log_every"):
+    for name in ("steps", "batch_pairs", "ckpt_every", "log_every", "keep_checkpoints"):
         preflight.check_int(f"--{name}", getattr(FLAGS, name), 1)
     preflight.check_int("--seed", FLAGS.seed, 0)
     preflight.check_int("--val_every", FLAGS.val_every, 0, why="0 never validates")
@@ -248,7 +250,7 @@ def main(argv) -> None:
         val_fn = make_validation_fn(cfg, ds) if validating else None
         train(cfg, workdir, ckpt_every=FLAGS.ckpt_every, log_every=FLAGS.log_every,
               val_every=max(FLAGS.val_every, 1), stop_at=FLAGS.stop_at, watchdog_s=FLAGS.watchdog, val_fn=val_fn,
-              data_parallel=FLAGS.data_parallel)
+              data_parallel=FLAGS.data_parallel, keep_checkpoints=FLAGS.keep_checkpoints)
     except BaseException as e:
         if primary and not committed_steps(os.path.join(workdir, "checkpoints")):
             remove_unfinished_run(workdir, created)

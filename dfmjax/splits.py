@@ -3,6 +3,8 @@
 ``python -m dfmjax.splits <split> <part>`` prints one part as a comma-separated list, for
 ``experiments/make_subset.py``'s ``--train/--val/--test`` flags.
 
+- ``faust``: the paper's FAUST_r split: fit tr_reg_000-069, validation 070-079, test 080-099
+  (for carving an unlabelled copy of the standard split, ``--notrain_labels``).
 - ``faust_unseen_poses``: FAUST_r names ``tr_reg_<subject><pose>``. Training: subjects 0-6 in
   poses 0-6; validation: subject 7 (all poses); test: subjects 8-9 (all poses). Poses 7-9
   (:data:`UNSEEN_POSES`) are never trained on.
@@ -41,6 +43,7 @@ def _faust(subjects) -> List[str]:
 
 
 SPLITS: Dict[str, Dict[str, List[str]]] = {
+    "faust": {"fit": _faust(range(7)), "val": _faust([7]), "test": _faust([8, 9])},
     "faust_unseen_poses": {
         "fit": [faust_name(s, p) for s in range(7) for p in range(10) if p not in UNSEEN_POSES],
         "val": _faust([7]),

@@ -213,8 +213,10 @@ def check_workdir(workdir: str, cfg: TrainConfig) -> None:
         write_config(workdir, cfg)
 
 
-def _check_loop_args(cfg: TrainConfig, ckpt_every: int, log_every: int, val_every: int, stop_at: Optional[int]) -> None:
-    for name, v in (("ckpt_every", ckpt_every), ("log_every", log_every), ("val_every", val_every)):
+def _check_loop_args(cfg: TrainConfig, ckpt_every: int, log_every: int, val_every: int, stop_at: Optional[int],
+                     keep_checkpoints: int = 2) -> None:
+    for name, v in (("ckpt_every", ckpt_every), ("log_every", log_every), ("val_every", val_every),
+                    ("keep_checkpoints", keep_checkpoints)):
         if not isinstance(v, (int, np.integer)) or v < 1:
             raise DfmError(f"bad training argument ({name}): {v!r} must be an integer >= 1")
     if stop_at is not None and not 1 <= stop_at <= cfg.steps:
@@ -257,6 +259,7 @@ def train(
     bank: Optional[ShapeBank] = None,
     val_fn: Optional[Callable] = None,
     data_parallel: Optional[bool] = None,
+    keep_checkpoints: int = 2,
 ):
     """Train (or resume) a run in ``workdir``; returns ``(params, history)``.
 
@@ -267,6 +270,9 @@ def train(
       stop_at: stop after this step (for tests of kill-and-resume); default ``cfg.steps``.
       val_fn: ``val_fn(params, step) -> dict`` of validation figures, called every ``val_every``
         (on process 0 only, with host copies of the parameters).
+      keep_checkpoints: how many of the latest checkpoint steps stay on disk (older ones are
+        deleted as new ones are written); a run whose step is chosen afterwards by validation
+        keeps one per validation, then deletes the others once the choice is made.
       data_parallel: shard the batch of pairs over a device mesh
         (:mod:`dfmjax.distributed`); default: on when ``jax.device_count() > 1``. Every
         process of a multi-process run (``jax.distributed``) calls ``train`` alike; each
@@ -275,7 +281,7 @@ def train(
     Raises:
       TrainingDiverged: a step's loss or gradient was not finite (that update was not applied).
     """
-    _check_loop_args(cfg, ckpt_every, log_every, val_every, stop_at)
+    _check_loop_args(cfg, ckpt_every, log_every, val_every, stop_at, keep_checkpoints)
     mesh = dist.resolve_data_parallel(data_parallel, cfg.batch_pairs)
     primary = dist.is_primary()
     if log is None:
@@ -296,7 +302,7 @@ def train(
         write_config(workdir, cfg)
         if state == "replace" and os.path.isfile(history_path):
             os.remove(history_path)  # the records of a run with another config that never checkpointed
-    mngr = manager(workdir)
+    mngr = manager(workdir, keep_checkpoints)
     start = 0
     if mngr.latest_step() is not None:
         start = int(mngr.latest_step())

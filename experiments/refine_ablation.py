@@ -112,6 +112,10 @@ def variants():
         # the symmetric maps (and the direct maps) re-chosen as medoids of the pair's own routes
         "features05_step5_self10inv_sympair": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
                                                            involutive_self=True, pair_consensus=("symmetric",)),
+        # the same on 2,000 farthest-point samples per shape (speed: the "fast" preset's sampling)
+        "features05_step5_self10inv_sympair_sub2000": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
+                                                                   involutive_self=True, pair_consensus=("symmetric",),
+                                                                   n_samples=2000),
         # ... and the self maps too, through the partner (symmetric_ab then direct_ba, and the other way)
         "features05_step5_self10inv_sympair_selfpair": RefineConfig(step=5, feature_weight=0.5, self_feature_weight=1.0,
                                                                     involutive_self=True,

@@ -17,6 +17,7 @@ one of each, ``seen``); ``--max_per_group`` thins each group evenly. Other roots
 """
 
 import itertools
+import dataclasses
 import json
 import os
 import sys
@@ -44,6 +45,8 @@ flags.DEFINE_enum("lever", None, ["tta", "collection"], "Also score the network 
                   "on its shape; weights restored between pairs), 'collection' once on every shape of --part. The "
                   "other candidates are copied from --base (the same jobs' records without a lever).")
 flags.DEFINE_string("base", None, "With --lever: the records of the same checkpoint and jobs without it.")
+flags.DEFINE_integer("refine_samples", 0, "Iterate the guided refinement on this many farthest-point samples per shape "
+                     "(RefineConfig.n_samples; 0: every vertex, the guided preset's).")
 flags.DEFINE_integer("adapt_steps", 20, "With --lever: adaptation steps.")
 flags.DEFINE_float("adapt_lr", 1e-3, "With --lever: the adaptation's constant Adam learning rate.")
 
@@ -82,8 +85,6 @@ def scored_maps(group):
 def lever_records(matcher, ds, todo, prep, geo_of, rows):
     """``--lever``: each base record plus the adapted network's refined maps (candidate
     ``network_<lever>``: errors, energies, adaptation and match seconds)."""
-    import dataclasses
-
     from tqdm import tqdm
 
     from dfmjax.adapt import AdaptConfig
@@ -154,7 +155,8 @@ def main(argv):
             done = {(r["source"], r["target"]) for r in map(json.loads, f)}
     os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
     # the default path of the shipped model (dfmjax.pretrained.matcher_defaults("faust")) on this checkpoint
-    matcher = Matcher.from_checkpoint(FLAGS.checkpoint, refinement=Matcher.GUIDED, candidates=CandidateConfig())
+    refinement = dataclasses.replace(Matcher.GUIDED, n_samples=FLAGS.refine_samples)
+    matcher = Matcher.from_checkpoint(FLAGS.checkpoint, refinement=refinement, candidates=CandidateConfig())
     rows = None
     if FLAGS.n_landmarks:
         rows = landmark_subset(len(ds.landmarks(ds.split(FLAGS.part)[0])), FLAGS.n_landmarks, seed=0)

@@ -185,3 +185,21 @@ def test_landmark_subset():
     assert np.array_equal(a, landmark_subset(5000, 300, seed=0))
     assert not np.array_equal(a, landmark_subset(5000, 300, seed=1))
     assert landmark_subset(50, 0).all() and landmark_subset(50, 80).all()
+
+
+def test_named_splits_are_disjoint_and_hold_out_what_they_say():
+    """dfmjax.splits: the paper's FAUST_r split (fit 000-069, val 070-079, test 080-099) and the
+    leave-pose-out split, whose training shapes are never in an unseen pose."""
+    from dfmjax import splits
+
+    fit, val, test = (splits.part("faust", w) for w in ("fit", "val", "test"))
+    assert (fit[0], fit[-1], len(fit)) == ("tr_reg_000", "tr_reg_069", 70)
+    assert (val[0], val[-1], len(val)) == ("tr_reg_070", "tr_reg_079", 10)
+    assert (test[0], test[-1], len(test)) == ("tr_reg_080", "tr_reg_099", 20)
+    assert splits.part("faust", "train") == fit + val
+    for name in splits.SPLITS:
+        parts = [set(splits.part(name, w)) for w in ("fit", "val", "test")]
+        assert all(not (x & y) for i, x in enumerate(parts) for y in parts[i + 1:]), name
+    assert not {splits.faust_pose(n) for n in splits.part("faust_unseen_poses", "fit")} & set(splits.UNSEEN_POSES)
+    with pytest.raises(KeyError, match="unknown split"):
+        splits.part("faust_r", "fit")

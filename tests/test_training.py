@@ -9,6 +9,7 @@ import pytest
 
 from dfmjax import synthetic
 from dfmjax.batching import build_bank
+from dfmjax.checkpoint import committed_steps
 from dfmjax.datasets import ShapeDataset
 from dfmjax.errors import DfmError
 from dfmjax.evaluation import evaluate
@@ -111,11 +112,14 @@ def test_kill_and_resume_is_exact(tmp_path, cfg, bank, monkeypatch):
     monkeypatch.setattr(train_mod, "make_bank_step", spy)
     short = dataclasses.replace(cfg, steps=4)
     a, b = str(tmp_path / "a"), str(tmp_path / "b")
-    full, _ = train(short, a, ckpt_every=2, bank=bank, progress=False, log=lambda s: None)
+    full, _ = train(short, a, ckpt_every=2, bank=bank, progress=False, log=lambda s: None, keep_checkpoints=1)
     train(short, b, ckpt_every=2, stop_at=2, bank=bank, progress=False, log=lambda s: None)  # "killed" after 2
     resumed, _ = train(short, b, ckpt_every=2, bank=bank, progress=False, log=lambda s: None)
     for x, y in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(resumed)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # keep_checkpoints: the latest step alone in a, the default's latest two in b
+    assert committed_steps(os.path.join(a, "checkpoints")) == [4]
+    assert committed_steps(os.path.join(b, "checkpoints")) == [2, 4]
     # no run compiled its step twice, fresh or resumed (a compilation of the step costs 15-20 s
     # on a 5k-vertex pair; test_unsupervised checks adaptation from a checkpoint, where it happened)
     assert [f._cache_size() for f in made] == [1, 1, 1]
