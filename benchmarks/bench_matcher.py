@@ -98,13 +98,13 @@ def main():
         pa, pb = prepared[id(m)]
         t0 = time.time()
         m.match_prepared(pa, pb, refine=refine)
-        res[key.replace("_s", "_first_call_s")] = time.time() - t0
+        res[key[:-2] + "_first_call_s"] = time.time() - t0
         times = []
         for _ in range(a.repeats):
             t0 = time.time()
             r = m.match_prepared(pa, pb, refine=refine)
             times.append(time.time() - t0)
-        res[key], res[key.replace("_s", "_all")] = statistics.median(times), times
+        res[key], res[key[:-2] + "_all"] = statistics.median(times), times
         if m is default:
             res["chosen"], res["confidence"] = r.chosen, r.confidence
     if not a.no_peer:
@@ -120,6 +120,7 @@ def main():
         res["pyfm_maps"] = 6
         res["pyfm_axiomatic_s"] = time.time() - t0
         res["ratio_pyfm_over_default"] = res["pyfm_axiomatic_s"] / res["warm_default_s"]
+        res["ratio_pyfm_over_default_sampled"] = res["pyfm_axiomatic_s"] / res["warm_default_sampled_s"]
     res["targets"] = {"warm_default_s": 60.0, "cold_per_shape_s": 15.0}
     res["info"] = run_info()
     write_result(a.out, res)

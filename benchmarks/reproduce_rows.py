@@ -39,4 +39,7 @@ EXTRA_LEARNED = (
      "refinement, the axiomatic candidate chosen per map by the label-free energy)", "default_test380.json"),
     ("Ours, WKS input, the 50 x 50 layer retrained on all of 000-079 (faust_wks_point_10k_k50_all), refined as the "
      "row above", "faust_wks_point10k_k50_all_fg05s5_self10inv_sympair_test380.json"),
+    ("Ours, no label anywhere (unsupervised, mirror branch, 3,000 steps on 000-069; step chosen by the label-free "
+     "loss on 070-079), the guided refinement on 2,000 samples with the axiomatic candidate",
+     "faust_unsup_labelfree3k_guided2000_test380.json"),
 )

@@ -14,7 +14,10 @@ Your own unlabelled collection: a folder of meshes and nothing else (no ``train.
 ``corres/``) with ``--config unsupervised``: every shape is a training shape except the ones
 the config holds back for validation (``split="fit"``, :meth:`dfmjax.datasets.ShapeDataset.split`),
 which the command names when it starts; without ground truth they are validated with the
-label-free loss (:func:`dfmjax.evaluation.make_validation_fn`).
+label-free loss (:func:`dfmjax.evaluation.make_validation_fn`). To choose the step by that
+validation, keep one checkpoint per validation (``--val_every 500 --ckpt_every 500
+--keep_checkpoints <steps / 500>``): the command ends by naming the best validated step on disk
+(:func:`dfmjax.train.best_validated_step`).
 
 Re-running the same command resumes from the last checkpoint, replaying exactly the steps the
 uninterrupted run would have taken (same pairs, same augmentation). A workdir that holds a run
@@ -61,7 +64,7 @@ from dfmjax.checkpoint import committed_steps
 from dfmjax.datasets import ShapeDataset
 from dfmjax.errors import DfmError
 from dfmjax.evaluation import make_validation_fn
-from dfmjax.train import train, workdir_state
+from dfmjax.train import best_validated_step, train, workdir_state
 
 __all__ = ["define_flags", "build_config", "pair_bytes_lower_bound", "available_memory", "check_batch_memory",
            "held_back_note", "remove_unfinished_run", "main", "run"]
@@ -259,7 +262,12 @@ def main(argv) -> None:
                            "--batch_pairs or smaller meshes") from None
         raise
     if primary:
-        print(f"done: checkpoints in {os.path.join(workdir, 'checkpoints')}")
+        ckpts = os.path.join(workdir, "checkpoints")
+        print(f"done: checkpoints in {ckpts}")
+        best = best_validated_step(workdir, committed_steps(ckpts)) if validating else None
+        if best is not None:
+            print(f"best validated step on disk: {best['step']} ({best['metric']} {best['value']:.4g}): "
+                  f"{os.path.join(ckpts, str(best['step']))}")
 
 
 def run() -> None:

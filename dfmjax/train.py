@@ -53,7 +53,7 @@ from dfmjax.unsupervised import orientation_tensor
 
 __all__ = ["TrainConfig", "TrainingDiverged", "gt_six_maps", "make_optimizer", "make_train_step", "train_step_fn",
            "bank_step_fn", "make_bank_step", "map_pairs", "PAIR_MAPS", "device_bank", "commit_state", "step_pairs", "sample_pairs", "pair_groups", "batch_for_step", "train",
-           "load_params", "workdir_state", "check_workdir", "history_span_s"]
+           "load_params", "workdir_state", "check_workdir", "history_span_s", "best_validated_step"]
 
 _manager = manager  # the old private name (tests, scripts)
 
@@ -379,6 +379,31 @@ def history_span_s(workdir: str) -> Optional[float]:
             if "time" in rec:
                 times.append(rec["time"])
     return float(max(times) - min(times)) if len(times) > 1 else None
+
+
+def best_validated_step(workdir: str, steps: Optional[Sequence[int]] = None) -> Optional[Dict[str, Any]]:
+    """The validation of ``<workdir>/history.jsonl`` with the lowest figure, among ``steps``
+    (e.g. the committed checkpoint steps; ``None``: every validated step), or None when none was
+    validated. The figure is ``label_free_loss`` for a label-free validation, else the ``direct``
+    error (ground truth, raw maps). Returns ``{"step", "metric", "value"}``; a tie goes to the
+    earlier step."""
+    path = os.path.join(workdir, "history.jsonl")
+    best = None
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        for line in f:
+            try:
+                rec = json.loads(line)
+            except ValueError:  # a line cut by a kill
+                continue
+            val = rec.get("val")
+            if not val or (steps is not None and rec["step"] not in steps):
+                continue
+            metric = "label_free_loss" if "label_free_loss" in val else "direct"
+            if metric in val and (best is None or val[metric] < best["value"]):
+                best = {"step": int(rec["step"]), "metric": metric, "value": float(val[metric])}
+    return best
 
 
 def _append(path: str, record: Dict[str, Any]) -> None:

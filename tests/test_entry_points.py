@@ -191,13 +191,16 @@ def test_a_folder_of_meshes_alone_trains_unsupervised_and_validates_label_free(f
     assert "not validated" in held_back_note(own, cfg, False, 0) and "synth_004" in held_back_note(own, cfg, False, 0)
     wd = tmp_path / "runs" / "mine"
     rc, out, err = _entry("dfmjax-train", "--config", _tiny_config(tmp_path / "tiny.py"), "--data_root", mine,
-                          "--workdir", wd, "--steps", 3, "--val_every", 2, "--log_every", 1, timeout=600)
+                          "--workdir", wd, "--steps", 3, "--val_every", 2, "--log_every", 1, "--ckpt_every", 1,
+                          "--keep_checkpoints", 3, timeout=600)
     assert rc == 0, err[-3000:]
     assert "held back for validation" in err and "label-free loss" in err and "synth_004" in err, err[-3000:]
     history = [json.loads(ln) for ln in open(wd / "history.jsonl")]
-    vals = [r["val"]["label_free_loss"] for r in history if "val" in r]
-    assert len(vals) == 2 and all(np.isfinite(vals)), history
-    assert os.path.isdir(wd / "checkpoints" / "3")
+    vals = {r["step"]: r["val"]["label_free_loss"] for r in history if "val" in r}
+    assert sorted(vals) == [2, 3] and all(np.isfinite(list(vals.values()))), history
+    assert sorted(os.listdir(wd / "checkpoints")) == ["1", "2", "3"]  # --keep_checkpoints 3
+    best = min(vals, key=lambda s: (vals[s], s))  # the step chosen by the label-free loss, printed
+    assert f"best validated step on disk: {best} (label_free_loss" in out, out
     assert json.loads((wd / "config.json").read_text())["loss"] == "unsupervised"
 
 

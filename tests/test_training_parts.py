@@ -236,3 +236,24 @@ def test_class_grouped_pairs_stay_within_a_class_and_cover_it():
     assert adapt_train_config(ModelConfig(), AdaptConfig(pair_groups="class")).pair_groups == "class"
     with pytest.raises(DfmError, match="pair_groups"):
         adapt_train_config(ModelConfig(), AdaptConfig(pair_groups="species"))
+
+
+def test_best_validated_step_reads_the_history(tmp_path):
+    """The lowest validation figure among the given steps: the label-free loss when the
+    validation had no labels, else the direct error; a cut last line is skipped."""
+    import json
+
+    from dfmjax.train import best_validated_step
+
+    wd = tmp_path / "run"
+    wd.mkdir()
+    assert best_validated_step(str(wd)) is None  # no history yet
+    lines = [{"step": 10, "loss": 1.0}, {"step": 250, "val": {"label_free_loss": 1.03}},
+             {"step": 500, "val": {"label_free_loss": 0.80}}, {"step": 750, "val": {"label_free_loss": 0.85}}]
+    (wd / "history.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines) + '{"step": 1000, "val": {"lab')
+    assert best_validated_step(str(wd)) == {"step": 500, "metric": "label_free_loss", "value": 0.80}
+    assert best_validated_step(str(wd), [250, 750])["step"] == 750  # step 500's checkpoint is gone
+    assert best_validated_step(str(wd), [1000]) is None
+    (wd / "history.jsonl").write_text(json.dumps({"step": 5, "val": {"direct": 3.2, "symmetric": 1.0}}) + "\n"
+                                      + json.dumps({"step": 9, "val": {"direct": 3.1, "symmetric": 9.0}}) + "\n")
+    assert best_validated_step(str(wd)) == {"step": 9, "metric": "direct", "value": 3.1}
