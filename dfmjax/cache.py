@@ -16,7 +16,7 @@ import json
 import os
 import tempfile
 import threading
-from typing import Callable, Dict, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
@@ -28,6 +28,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_save_npz",
+    "read_json_lines",
     "load_npz",
     "cached_arrays",
     "recording",
@@ -110,6 +111,21 @@ def atomic_write_bytes(path: str, data: bytes) -> None:
 def atomic_write_text(path: str, text: str) -> None:
     """Write text atomically (see :func:`atomic_write_bytes`)."""
     atomic_write_bytes(path, text.encode())
+
+
+def read_json_lines(path: str) -> List[Dict[str, Any]]:
+    """The records of a JSON-lines file (a run's history, a resumable cache), in order; a line cut
+    by a kill (not valid JSON) is skipped, and a missing file has none."""
+    if not os.path.isfile(path):
+        return []
+    out = []
+    with open(path) as f:
+        for line in f:
+            try:
+                out.append(json.loads(line))
+            except ValueError:  # a line cut by a kill
+                continue
+    return out
 
 
 def atomic_save_npz(path: str, **arrays: np.ndarray) -> None:

@@ -20,7 +20,7 @@ from typing import Callable, Dict, Optional, Sequence, Tuple
 import numpy as np
 
 from dfmjax import baselines as bl
-from dfmjax.cache import atomic_save_npz, atomic_write_text
+from dfmjax.cache import atomic_save_npz, atomic_write_text, read_json_lines
 from dfmjax.evaluation import evaluate
 from dfmjax.inference import Matcher
 from dfmjax.metrics import landmark_errors
@@ -86,15 +86,9 @@ class BaselineCache:
         os.makedirs(os.path.join(root, "npz"), exist_ok=True)
         self.path = os.path.join(root, "results.jsonl")
         self.done = {}
-        if os.path.isfile(self.path):
-            with open(self.path) as f:
-                for line in f:
-                    try:
-                        rec = json.loads(line)
-                    except ValueError:
-                        continue  # a line cut by a kill
-                    if os.path.isfile(self._npz(rec["method"], rec["item"])):
-                        self.done[(rec["method"], rec["item"])] = rec
+        for rec in read_json_lines(self.path):  # a line cut by a kill is skipped
+            if os.path.isfile(self._npz(rec["method"], rec["item"])):
+                self.done[(rec["method"], rec["item"])] = rec
 
     def _npz(self, method, item):
         return os.path.join(self.root, "npz", method, item + ".npz")

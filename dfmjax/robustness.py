@@ -21,7 +21,7 @@ from typing import Dict, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from dfmjax.batching import ShapeBank, basis_size, build_bank
-from dfmjax.cache import atomic_write_bytes
+from dfmjax.cache import atomic_write_bytes, read_json_lines
 from dfmjax.errors import DfmError
 from dfmjax.geodesic import GeodesicDistances
 from dfmjax.mesh import face_normals
@@ -90,16 +90,7 @@ def robustness_pairs(ds, max_sources: int = 0, targets: str = "all_test", same_b
 
 def read_jsonl(path: str) -> Dict[Tuple[str, str], Dict]:
     """The per-pair records of a JSON-lines cache, by ``(source, target)`` (a line cut by a kill is skipped)."""
-    out = {}
-    if os.path.isfile(path):
-        with open(path) as f:
-            for ln in f:
-                try:
-                    rec = json.loads(ln)
-                except ValueError:  # a line cut by an interruption
-                    continue
-                out[(rec["source"], rec["target"])] = rec
-    return out
+    return {(rec["source"], rec["target"]): rec for rec in read_json_lines(path)}
 
 
 def score_pairs(matcher, ds, pairs, cache_path: str, keep=(), rows=None, k_refine: int = 100,

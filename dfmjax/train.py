@@ -41,7 +41,7 @@ from dfmjax.train_step import (PAIR_MAPS, bank_step_fn, gather_gt, gt_six_maps, 
                                make_loss_fn, make_train_step, map_pairs, train_step_fn)
 from dfmjax import distributed as dist
 from dfmjax.batching import ShapeBank, build_bank
-from dfmjax.cache import atomic_write_text
+from dfmjax.cache import atomic_write_text, read_json_lines
 from dfmjax.checkpoint import (
     committed_steps, fault_point, load_params, manager, read_config, restore_checkpoint, save_checkpoint, write_config,
 )
@@ -224,23 +224,15 @@ def _check_loop_args(cfg: TrainConfig, ckpt_every: int, log_every: int, val_ever
 
 
 def _cut_history(path: str, last_step: int) -> None:
-    """Drop the records of steps after ``last_step`` (logged after the checkpoint a resume starts from)."""
+    """Drop the records of steps after ``last_step`` (logged after the checkpoint a resume starts from)
+    and any line cut by a kill."""
     if not os.path.isfile(path):
         return
-    keep, dropped = [], False
     with open(path) as f:
-        for line in f:
-            try:
-                rec = json.loads(line)
-            except ValueError:  # a line cut by a kill
-                dropped = True
-                continue
-            if int(rec.get("step", 0)) <= last_step:
-                keep.append(json.dumps(rec) + "\n")
-            else:
-                dropped = True
-    if dropped:
-        atomic_write_text(path, "".join(keep))
+        n_lines = sum(1 for line in f if line.strip())
+    keep = [rec for rec in read_json_lines(path) if int(rec.get("step", 0)) <= last_step]
+    if len(keep) != n_lines:
+        atomic_write_text(path, "".join(json.dumps(rec) + "\n" for rec in keep))
 
 
 # ---------------------------------------------------------------------------------------
@@ -366,18 +358,7 @@ def train(
 def history_span_s(workdir: str) -> Optional[float]:
     """Seconds between the first and the last logged step of ``<workdir>/history.jsonl``
     (resumes included), or None when fewer than two steps were logged."""
-    path = os.path.join(workdir, "history.jsonl")
-    if not os.path.isfile(path):
-        return None
-    times = []
-    with open(path) as f:
-        for line in f:
-            try:
-                rec = json.loads(line)
-            except ValueError:
-                continue
-            if "time" in rec:
-                times.append(rec["time"])
+    times = [rec["time"] for rec in read_json_lines(os.path.join(workdir, "history.jsonl")) if "time" in rec]
     return float(max(times) - min(times)) if len(times) > 1 else None
 
 
@@ -387,22 +368,14 @@ def best_validated_step(workdir: str, steps: Optional[Sequence[int]] = None) -> 
     validated. The figure is ``label_free_loss`` for a label-free validation, else the ``direct``
     error (ground truth, raw maps). Returns ``{"step", "metric", "value"}``; a tie goes to the
     earlier step."""
-    path = os.path.join(workdir, "history.jsonl")
     best = None
-    if not os.path.isfile(path):
-        return None
-    with open(path) as f:
-        for line in f:
-            try:
-                rec = json.loads(line)
-            except ValueError:  # a line cut by a kill
-                continue
-            val = rec.get("val")
-            if not val or (steps is not None and rec["step"] not in steps):
-                continue
-            metric = "label_free_loss" if "label_free_loss" in val else "direct"
-            if metric in val and (best is None or val[metric] < best["value"]):
-                best = {"step": int(rec["step"]), "metric": metric, "value": float(val[metric])}
+    for rec in read_json_lines(os.path.join(workdir, "history.jsonl")):
+        val = rec.get("val")
+        if not val or (steps is not None and rec["step"] not in steps):
+            continue
+        metric = "label_free_loss" if "label_free_loss" in val else "direct"
+        if metric in val and (best is None or val[metric] < best["value"]):
+            best = {"step": int(rec["step"]), "metric": metric, "value": float(val[metric])}
     return best
 
 

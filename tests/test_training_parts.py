@@ -257,3 +257,22 @@ def test_best_validated_step_reads_the_history(tmp_path):
     (wd / "history.jsonl").write_text(json.dumps({"step": 5, "val": {"direct": 3.2, "symmetric": 1.0}}) + "\n"
                                       + json.dumps({"step": 9, "val": {"direct": 3.1, "symmetric": 9.0}}) + "\n")
     assert best_validated_step(str(wd)) == {"step": 9, "metric": "direct", "value": 3.1}
+
+
+def test_a_resume_cuts_the_history_back_to_its_checkpoint(tmp_path):
+    """``_cut_history``: the records after the checkpoint's step and a line cut by a kill go; a
+    history with nothing to drop is left as it is (not rewritten)."""
+    import json
+
+    from dfmjax.cache import read_json_lines
+    from dfmjax.train import _cut_history
+
+    path = tmp_path / "history.jsonl"
+    recs = [{"step": s, "loss": 1.0 / s} for s in (1, 2, 3)]
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs) + '{"step": 4, "lo')
+    assert [r["step"] for r in read_json_lines(str(path))] == [1, 2, 3]  # the cut line is skipped
+    _cut_history(str(path), 2)
+    assert read_json_lines(str(path)) == recs[:2] and path.read_text().count("\n") == 2
+    before = os.stat(path).st_mtime_ns
+    _cut_history(str(path), 5)
+    assert os.stat(path).st_mtime_ns == before and read_json_lines(str(tmp_path / "none.jsonl")) == []
