@@ -16,8 +16,8 @@ one of each, ``seen``); ``--max_per_group`` thins each group evenly. Other roots
 ``test_pairs.txt`` (group ``listed``).
 """
 
-import itertools
 import dataclasses
+import itertools
 import json
 import os
 import sys
